@@ -1,0 +1,1 @@
+"""FlowMDM engine: torch + numpy only, never imports bpy."""
