@@ -1,0 +1,63 @@
+"""Timeline JSON import/export and markers → strips (pure Python, no bpy)."""
+import json
+
+import pytest
+
+from flowmdm_blender.strips import Strip
+from flowmdm_blender.timeline_io import (
+    TimelineFormatError, read_timeline_file, strips_from_dict, strips_from_markers, timeline_dict,
+    write_timeline_file,
+)
+
+
+def test_official_file_without_starts_is_laid_end_to_end_in_scene_frames(tmp_path):
+    path = tmp_path / "t.json"
+    path.write_text(json.dumps({"text": ["walk", "jump"], "lengths": [40, 20]}))
+    strips = read_timeline_file(str(path), scene_fps=24, default_model_fps=20, scene_start=1)
+    assert strips == [Strip("walk", 1, 48), Strip("jump", 49, 24)]
+
+
+def test_export_then_import_round_trips_starts_gaps_and_fps(tmp_path):
+    strips = [Strip("walk forward", 10, 60), Strip("wave the right hand", 100, 45)]
+    path = tmp_path / "out.json"
+    write_timeline_file(str(path), strips, scene_fps=30, model_fps=20)
+    data = json.loads(path.read_text())
+    assert data == {"text": ["walk forward", "wave the right hand"], "lengths": [40, 30], "start": [0, 60], "fps": 20}
+    back = read_timeline_file(str(path), scene_fps=30, default_model_fps=30, scene_start=10)
+    assert back == strips
+
+
+def test_export_is_in_time_order():
+    data = timeline_dict([Strip("b", 50, 30), Strip("a", 20, 30)], 30, 30)
+    assert data["text"] == ["a", "b"] and data["start"] == [0, 30]
+
+
+@pytest.mark.parametrize("data, message", [
+    ([1, 2], "expected an object"),
+    ({"text": ["a"], "lengths": [1, 2]}, "same length"),
+    ({"text": [""], "lengths": [10]}, "segment 1 has no text"),
+    ({"text": ["a"], "lengths": [0]}, "positive whole number"),
+    ({"text": ["a"], "lengths": [2.5]}, "positive whole number"),
+    ({"text": ["a"], "lengths": [10], "start": [0, 3]}, "one frame per segment"),
+])
+def test_bad_files_get_clear_errors(data, message):
+    with pytest.raises(TimelineFormatError, match=message):
+        strips_from_dict(data, 30, 30)
+
+
+def test_missing_and_broken_files(tmp_path):
+    with pytest.raises(TimelineFormatError, match="not found"):
+        read_timeline_file(str(tmp_path / "nope.json"), 30, 30)
+    broken = tmp_path / "broken.json"
+    broken.write_text("{text")
+    with pytest.raises(TimelineFormatError, match="not valid JSON"):
+        read_timeline_file(str(broken), 30, 30)
+    with pytest.raises(TimelineFormatError, match="empty"):
+        write_timeline_file(str(tmp_path / "x.json"), [], 30, 30)
+
+
+def test_markers_become_strips_lasting_until_the_next_marker():
+    markers = [("jump", 61), ("walk", 1), ("", 30), ("wave", 100)]
+    assert strips_from_markers(markers, scene_end=150, default_duration=60) == [
+        Strip("walk", 1, 60), Strip("jump", 61, 39), Strip("wave", 100, 51)]
+    assert strips_from_markers([("wave", 200)], scene_end=150, default_duration=60) == [Strip("wave", 200, 60)]
