@@ -1,0 +1,137 @@
+import threading
+
+import pytest
+import torch
+
+from model_core import diffusion, sampler
+
+
+class RecordingDenoiser:
+    """A deterministic x0 predictor that records how the sampler calls it."""
+
+    def __init__(self):
+        self.calls = []
+
+    def predict_x0(self, x_t, t, text_features, lengths, absolute):
+        self.calls.append({"t": t.tolist(), "absolute": absolute, "batch": x_t.shape[0],
+                           "features": text_features.clone()})
+        # depends on x_t, t and the text so guidance and the chain are both exercised
+        per_frame = torch.repeat_interleave(text_features[..., :1], lengths[0], dim=1)
+        return 0.5 * x_t + per_frame - 0.001 * t[:, None, None]
+
+
+def _inputs(frames=(4, 3), feature_dim=5):
+    lengths = torch.tensor([list(frames)])
+    features = torch.arange(1.0, 1 + len(frames) * 8).reshape(1, len(frames), 8)
+    x_T = torch.randn(1, sum(frames), feature_dim, generator=torch.Generator().manual_seed(0))
+    return x_T, features, lengths
+
+
+def _absolute_steps(schedule, fraction):
+    return [sampler.uses_absolute(int(t), fraction) for t in reversed(schedule.timesteps.tolist())]
+
+
+def test_bpe_switch_babel_at_1000_steps_gives_124_absolute_steps_first():
+    flags = _absolute_steps(diffusion.official_schedule(1000), 0.125)
+    assert flags[:124] == [True] * 124 and not any(flags[124:])
+
+
+def test_bpe_switch_humanml_follows_the_official_rule():
+    # s = 60: t = 941 is absolute, t = 940 is relative (spec §2.8)
+    assert sampler.uses_absolute(941, 0.06) and not sampler.uses_absolute(940, 0.06)
+    assert sum(_absolute_steps(diffusion.official_schedule(1000), 0.06)) == 59
+
+
+def test_bpe_switch_carries_over_to_50_steps():
+    schedule = diffusion.official_schedule(50)
+    flags = _absolute_steps(schedule, 0.125)
+    # kept timesteps round(k·999/49); those above 875 are k = 43..49 (877, 897, …, 999)
+    assert flags[:7] == [True] * 7 and not any(flags[7:])
+    kept = sorted(schedule.timesteps.tolist())
+    assert kept[42] == 856 and kept[43] == 877
+
+
+def test_bpe_fraction_extremes_and_range():
+    assert not any(_absolute_steps(diffusion.official_schedule(50), 0.0))
+    assert all(_absolute_steps(diffusion.official_schedule(50), 1.0))
+    with pytest.raises(ValueError, match="bpe_fraction"):
+        sampler.uses_absolute(10, 1.5)
+
+
+def test_the_network_sees_original_timesteps_and_the_step_mode():
+    model = RecordingDenoiser()
+    x_T, features, lengths = _inputs()
+    schedule = diffusion.official_schedule(50)
+    sampler.sample(model, x_T, schedule, features, lengths, guidance=1.0, bpe_fraction=0.125,
+                   generator=torch.Generator().manual_seed(1))
+    assert [c["t"][0] for c in model.calls] == list(reversed(schedule.timesteps.tolist()))
+    assert [c["absolute"] for c in model.calls] == [True] * 7 + [False] * 43
+
+
+def test_guidance_batches_cond_and_uncond_in_one_forward():
+    model = RecordingDenoiser()
+    x_T, features, lengths = _inputs()
+    x_t, t = x_T, torch.tensor([500])
+    guided = sampler.guided_x0(model, x_t, t, features, lengths, 2.5, absolute=False)
+    assert len(model.calls) == 1 and model.calls[0]["batch"] == 2
+    assert torch.equal(model.calls[0]["features"][0], features[0])
+    assert torch.equal(model.calls[0]["features"][1], torch.zeros_like(features[0]))
+    cond = RecordingDenoiser().predict_x0(x_t, t, features, lengths, False)
+    uncond = RecordingDenoiser().predict_x0(x_t, t, torch.zeros_like(features), lengths, False)
+    assert torch.allclose(guided, uncond + 2.5 * (cond - uncond))
+
+
+@pytest.mark.parametrize("scale, zero_features", [(1.0, False), (0.0, True)])
+def test_guidance_one_and_zero_use_a_single_pass(scale, zero_features):
+    model = RecordingDenoiser()
+    x_T, features, lengths = _inputs()
+    sampler.guided_x0(model, x_T, torch.tensor([10]), features, lengths, scale, absolute=True)
+    assert len(model.calls) == 1 and model.calls[0]["batch"] == 1
+    assert bool((model.calls[0]["features"] == 0).all()) == zero_features
+
+
+@pytest.mark.parametrize("method", ["ddpm", "ddim"])
+def test_sampling_is_deterministic_per_seed(method):
+    x_T, features, lengths = _inputs()
+    schedule = diffusion.official_schedule(20)
+
+    def run(seed):
+        return sampler.sample(RecordingDenoiser(), x_T, schedule, features, lengths, 1.5, 0.125,
+                              method=method, generator=torch.Generator().manual_seed(seed))
+
+    assert torch.equal(run(7), run(7))
+    assert torch.isfinite(run(7)).all()
+    if method == "ddpm":
+        assert not torch.allclose(run(7), run(8))
+    else:  # DDIM with eta = 0 draws no noise: the seed only matters through x_T
+        assert torch.equal(run(7), run(8))
+
+
+def test_progress_is_called_once_per_step():
+    x_T, features, lengths = _inputs()
+    seen = []
+    sampler.sample(RecordingDenoiser(), x_T, diffusion.official_schedule(12), features, lengths, 1.5,
+                   0.125, generator=torch.Generator().manual_seed(0),
+                   progress=lambda step, total: seen.append((step, total)))
+    assert seen == [(i, 12) for i in range(1, 13)]
+
+
+def test_cancel_stops_between_steps():
+    x_T, features, lengths = _inputs()
+    model, token = RecordingDenoiser(), threading.Event()
+
+    def progress(step, total):
+        if step == 3:
+            token.set()
+
+    with pytest.raises(sampler.Cancelled, match="3 of 10"):
+        sampler.sample(model, x_T, diffusion.official_schedule(10), features, lengths, 1.5, 0.125,
+                       generator=torch.Generator().manual_seed(0), progress=progress, cancel=token)
+    assert len(model.calls) == 3
+
+
+def test_unknown_sampler_name_is_rejected():
+    x_T, features, lengths = _inputs()
+    with pytest.raises(ValueError, match="'ddpm' or 'ddim'"):
+        sampler.sample(RecordingDenoiser(), x_T, diffusion.official_schedule(5), features, lengths,
+                       1.0, 0.1, method="euler")
