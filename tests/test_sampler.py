@@ -135,3 +135,37 @@ def test_unknown_sampler_name_is_rejected():
     with pytest.raises(ValueError, match="'ddpm' or 'ddim'"):
         sampler.sample(RecordingDenoiser(), x_T, diffusion.official_schedule(5), features, lengths,
                        1.0, 0.1, method="euler")
+
+
+CPUINFO_AMX = "processor : 0\nflags\t\t: fpu sse avx512f amx_bf16 amx_tile\n"
+CPUINFO_PLAIN = "processor : 0\nflags\t\t: fpu sse avx2\n"
+
+
+def test_auto_precision_picks_bf16_only_on_cpus_with_native_bf16():
+    from model_core.precision import resolve_precision
+    assert resolve_precision("auto", "cpu", cpuinfo=CPUINFO_AMX).name == "bf16"
+    assert resolve_precision("auto", "cpu", cpuinfo=CPUINFO_PLAIN).name == "fp32"
+    assert resolve_precision("fp32", "cpu", cpuinfo=CPUINFO_AMX).name == "fp32"
+    assert resolve_precision("auto", "mps").name == "fp32"
+    with pytest.raises(ValueError, match="one of auto, fp32, bf16, fp16"):
+        resolve_precision("half", "cpu")
+    with pytest.raises(ValueError, match="not supported on mps"):
+        resolve_precision("bf16", "mps")
+
+
+def test_bf16_autocast_runs_the_network_in_bf16_and_keeps_the_chain_fp32():
+    from model_core.precision import resolve_precision
+    layer = torch.nn.Linear(5, 5)
+    seen = []
+
+    class LinearDenoiser:
+        def predict_x0(self, x_t, t, text_features, lengths, absolute):
+            out = layer(x_t)
+            seen.append(out.dtype)
+            return out
+
+    x_T, features, lengths = _inputs()
+    precision = resolve_precision("bf16", "cpu")
+    x0 = sampler.sample(LinearDenoiser(), x_T, diffusion.official_schedule(3), features, lengths, 1.0,
+                        0.1, generator=torch.Generator().manual_seed(0), autocast=precision.autocast)
+    assert seen == [torch.bfloat16] * 3 and x0.dtype == torch.float32

@@ -1,0 +1,61 @@
+"""Numeric precision for the network calls: fp32, or bf16/fp16 autocast where the hardware has it.
+
+"auto" picks bf16 autocast on CPUs with native bf16 matrix units (AMX / AVX512-BF16), where it is
+several times faster than fp32; fp16 on CUDA (its tensor cores' native type); fp32 anywhere else.
+The diffusion chain itself always stays in fp32; only the network runs in reduced precision.
+"""
+from __future__ import annotations
+
+import contextlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import ContextManager
+
+import torch
+
+PRECISIONS = ("auto", "fp32", "bf16", "fp16")
+_DTYPES = {"bf16": torch.bfloat16, "fp16": torch.float16}
+
+
+def cpu_has_native_bf16(cpuinfo: str | None = None) -> bool:
+    """True when /proc/cpuinfo (or the given text) lists amx_bf16 or avx512_bf16."""
+    if cpuinfo is None:
+        path = Path("/proc/cpuinfo")
+        cpuinfo = path.read_text() if path.exists() else ""
+    for line in cpuinfo.splitlines():
+        if line.startswith("flags"):
+            flags = set(line.split(":", 1)[-1].split())
+            return bool(flags & {"amx_bf16", "avx512_bf16"})
+    return False
+
+
+@dataclass(frozen=True)
+class Precision:
+    """A resolved precision: `name` is fp32, bf16 or fp16; `autocast()` wraps network calls."""
+
+    name: str
+    device_type: str
+
+    def autocast(self) -> ContextManager:
+        if self.name == "fp32":
+            return contextlib.nullcontext()
+        return torch.autocast(self.device_type, dtype=_DTYPES[self.name])
+
+
+def resolve_precision(name: str, device: torch.device | str, cpuinfo: str | None = None) -> Precision:
+    """Turn a user's choice into a Precision for `device`, or raise ValueError naming the fix."""
+    if name not in PRECISIONS:
+        raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {name!r}")
+    device_type = torch.device(device).type
+    if name == "auto":
+        if device_type == "cpu":
+            name = "bf16" if cpu_has_native_bf16(cpuinfo) else "fp32"
+        elif device_type == "cuda":
+            name = "fp16"
+        else:
+            name = "fp32"
+    if name == "bf16" and device_type == "cuda" and not torch.cuda.is_bf16_supported():
+        raise ValueError("this GPU has no bf16 support: use precision 'fp16' or 'fp32'")
+    if name != "fp32" and device_type not in ("cpu", "cuda"):
+        raise ValueError(f"precision {name!r} is not supported on {device_type}: use 'fp32'")
+    return Precision(name, device_type)
