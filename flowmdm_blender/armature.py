@@ -1,0 +1,143 @@
+"""The SMPL armature: bones that take model_core's rotations as they are.
+
+Every bone has its head at a rest joint and its tail along +Y with roll 0, so every rest matrix is
+the identity and a local SMPL rotation goes straight into ``rotation_quaternion``. The rest joints are
+in the Y-up SMPL template frame; the armature object is rotated +90° about X to stand upright in
+Blender's Z-up world. The pose conventions that follow from this (pelvis rotation Rx(−90°)·G, pelvis
+location) live in ``PELVIS_CORRECTION`` / ``pelvis_location`` so the keyframe writer and the tests share one definition.
+"""
+from __future__ import annotations
+
+import math
+
+import bpy
+import numpy as np
+
+from .engine import submodule
+
+ARMATURE_NAME = "FlowMDM SMPL"
+TAIL_MIN, TAIL_MAX, LEAF_TAIL = 0.03, 0.25, 0.06
+# Rx(+90°): the armature object's rotation, taking the Y-up template into the Z-up world.
+RX90 = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+
+
+def _np(x) -> np.ndarray:
+    """A float64 numpy copy of a numpy array or torch tensor."""
+    if hasattr(x, "detach"):
+        x = x.detach().cpu().numpy()
+    return np.asarray(x, dtype=np.float64)
+
+
+# Pelvis pose-bone rotation R for a Z-up global orientation G: Blender's world orientation of the
+# pelvis is Rx90 · R (object, then bone), model_core's is G (already Z-up), so R = Rx(−90°) · G.
+# As a quaternion (w, x, y, z), applied on the left.
+PELVIS_CORRECTION = np.array([np.cos(-np.pi / 4), np.sin(-np.pi / 4), 0.0, 0.0])
+
+
+def pelvis_location(translation: np.ndarray, rest_pelvis: np.ndarray) -> np.ndarray:
+    """Pelvis pose-bone location [T,3] for a root translation t [T,3].
+
+    model_core: world pelvis = rest[0] + t. Blender: world = Rx90 · (rest[0] + loc), since with an
+    identity rest the bone's space is the armature's. So loc = Rx90ᵀ · (rest[0] + t) − rest[0].
+    """
+    return (rest_pelvis + translation) @ RX90 - rest_pelvis  # row-vector form of Rx90ᵀ · v
+
+
+def _tail_lengths(rest: np.ndarray, parents: list[int]) -> np.ndarray:
+    """Bone display length: distance to the first child, clipped; a fixed length for leaves."""
+    lengths = np.full(len(parents), LEAF_TAIL)
+    for j in range(len(parents) - 1, -1, -1):
+        children = [c for c, p in enumerate(parents) if p == j]
+        if children:
+            lengths[j] = np.clip(np.linalg.norm(rest[children[0]] - rest[j]), TAIL_MIN, TAIL_MAX)
+    return lengths
+
+
+def _target_collection(where) -> bpy.types.Collection:
+    return where.collection if isinstance(where, bpy.types.Scene) else where
+
+
+def build_smpl_armature(where, skeleton=None, name: str = ARMATURE_NAME) -> bpy.types.Object:
+    """Create the SMPL armature in ``where`` (a Scene or a Collection) from a model_core Skeleton.
+
+    ``where`` must be reachable from the active view layer: bones can only be made in edit mode.
+    """
+    sk = skeleton if skeleton is not None else submodule("skeleton").default_skeleton()
+    rest = _np(sk.rest_joints)
+    names, parents = list(sk.names), [int(p) for p in sk.parents]
+    data = bpy.data.armatures.new(name)
+    ob = bpy.data.objects.new(name, data)
+    _target_collection(where).objects.link(ob)
+    ob.rotation_mode = "XYZ"
+    ob.rotation_euler = (math.pi / 2, 0.0, 0.0)
+    ob["flowmdm_rest_joints"] = rest.ravel().tolist()
+    ob["flowmdm_joint_names"] = names
+
+    view_layer = bpy.context.view_layer
+    previous_active = view_layer.objects.active
+    if bpy.context.mode != "OBJECT" and previous_active is not None:
+        bpy.ops.object.mode_set(mode="OBJECT")
+    view_layer.objects.active = ob
+    bpy.ops.object.mode_set(mode="EDIT")
+    try:
+        lengths = _tail_lengths(rest, parents)
+        bones = []
+        for j, bone_name in enumerate(names):
+            bone = data.edit_bones.new(bone_name)
+            bone.head = rest[j]
+            bone.tail = rest[j] + np.array([0.0, lengths[j], 0.0])
+            bone.roll = 0.0
+            bone.use_connect = False
+            if parents[j] >= 0:
+                bone.parent = bones[parents[j]]
+            bones.append(bone)
+    finally:
+        bpy.ops.object.mode_set(mode="OBJECT")
+    for pose_bone in ob.pose.bones:
+        pose_bone.rotation_mode = "QUATERNION"
+    if previous_active is not None:
+        view_layer.objects.active = previous_active
+    return ob
+
+
+def rest_joints_of(ob: bpy.types.Object) -> np.ndarray:
+    """The rest joints [J,3] the armature was built from (template frame)."""
+    return np.asarray(ob["flowmdm_rest_joints"], dtype=np.float64).reshape(-1, 3)
+
+
+def find_armature(scene: bpy.types.Scene, name: str = ARMATURE_NAME) -> bpy.types.Object | None:
+    ob = scene.objects.get(name)
+    return ob if ob is not None and ob.type == "ARMATURE" and "flowmdm_rest_joints" in ob else None
+
+
+def _field(model, key):
+    return model[key] if isinstance(model, dict) else getattr(model, key)
+
+
+def add_smpl_mesh(armature: bpy.types.Object, smpl_model, name: str = "FlowMDM SMPL body") -> bpy.types.Object:
+    """Skin the SMPL template mesh to ``armature`` (linear blend skinning, one vertex group per joint).
+
+    ``smpl_model`` is what ``model_core.smpl_file.read_smpl_model`` returns (``v_template`` [V,3],
+    ``f`` [F,3], ``weights`` [V,24]). The mesh is parented to the armature without offset, so its
+    template-frame vertices sit on the identity-rest bones.
+    """
+    verts = _np(_field(smpl_model, "v_template"))
+    faces = np.asarray(_field(smpl_model, "f"), dtype=np.int64)
+    weights = _np(_field(smpl_model, "weights"))
+    mesh = bpy.data.meshes.new(name)
+    mesh.from_pydata(verts.tolist(), [], faces.tolist())
+    mesh.update()
+    ob = bpy.data.objects.new(name, mesh)
+    for collection in armature.users_collection:
+        collection.objects.link(ob)
+    ob.parent = armature
+    joint_names = list(armature["flowmdm_joint_names"])
+    for j, bone_name in enumerate(joint_names[: weights.shape[1]]):
+        group = ob.vertex_groups.new(name=bone_name)
+        influenced = np.nonzero(weights[:, j] > 0)[0]
+        for value in np.unique(weights[influenced, j]):  # one call per distinct weight, not per vertex
+            group.add(influenced[weights[influenced, j] == value].tolist(), float(value), "REPLACE")
+    modifier = ob.modifiers.new("Armature", "ARMATURE")
+    modifier.object = armature
+    modifier.use_vertex_groups = True
+    return ob

@@ -1,0 +1,105 @@
+"""The SMPL armature stands upright and poses exactly as model_core's forward kinematics."""
+import bpy
+import numpy as np
+import pytest
+import torch
+
+from flowmdm_blender import armature
+from model_core import rotations, skeleton as sk
+
+pytestmark = pytest.mark.blender
+
+
+@pytest.fixture(autouse=True)
+def empty_scene():
+    bpy.ops.wm.read_homefile(use_empty=True)
+    yield bpy.context.scene
+
+
+def _random_pose(rng, frames=4, joints=22):
+    aa = torch.from_numpy(rng.normal(scale=0.8, size=(frames, joints, 3)))
+    return rotations.axis_angle_to_matrix(aa), torch.from_numpy(rng.normal(scale=0.5, size=(frames, 3)))
+
+
+def _set_pose(ob, rotmats, translation, frame):
+    rest = armature.rest_joints_of(ob)
+    quats = rotations.matrix_to_quaternion(rotmats[frame]).numpy()
+    for j, name in enumerate(sk.SMPL_JOINT_NAMES[:22]):
+        q = quats[j]
+        if j == 0:
+            q = (torch.from_numpy(armature.PELVIS_CORRECTION)[None], torch.from_numpy(q)[None])
+            q = rotations.quaternion_multiply(*q)[0].numpy()
+        ob.pose.bones[name].rotation_quaternion = q
+    ob.pose.bones["pelvis"].location = armature.pelvis_location(translation[frame].numpy(), rest[0])
+    bpy.context.view_layer.update()
+
+
+def _world_heads(ob):
+    mw = np.array(ob.matrix_world)
+    heads = np.array([tuple(ob.pose.bones[n].head) for n in sk.SMPL_JOINT_NAMES])
+    return heads @ mw[:3, :3].T + mw[:3, 3]
+
+
+def test_bones_follow_smpl_names_parents_and_identity_rest(empty_scene):
+    skel = sk.default_skeleton()
+    ob = armature.build_smpl_armature(empty_scene, skel)
+    assert sorted(b.name for b in ob.data.bones) == sorted(sk.SMPL_JOINT_NAMES)
+    for j, name in enumerate(sk.SMPL_JOINT_NAMES):
+        bone = ob.data.bones[name]
+        parent = sk.SMPL_PARENTS[j]
+        assert (bone.parent.name if bone.parent else None) == (sk.SMPL_JOINT_NAMES[parent] if parent >= 0 else None)
+        np.testing.assert_allclose(np.array(bone.matrix_local)[:3, :3], np.eye(3), atol=1e-6)
+        np.testing.assert_allclose(bone.head_local, skel.rest_joints[j].numpy(), atol=1e-6)
+    assert all(pb.rotation_mode == "QUATERNION" for pb in ob.pose.bones)
+
+
+def test_rest_pose_stands_upright_in_z_up_world(empty_scene):
+    ob = armature.build_smpl_armature(empty_scene, sk.default_skeleton())
+    bpy.context.view_layer.update()
+    heads = _world_heads(ob)
+    names = list(sk.SMPL_JOINT_NAMES)
+    assert heads[names.index("head"), 2] > heads[names.index("pelvis"), 2] + 0.3
+    assert heads[names.index("pelvis"), 2] > heads[names.index("left_ankle"), 2] + 0.6
+
+
+def test_random_poses_match_forward_kinematics(empty_scene):
+    skel = sk.default_skeleton()
+    ob = armature.build_smpl_armature(empty_scene, skel)
+    rotmats, translation = _random_pose(np.random.default_rng(3))
+    # Babel-style: the global orientation already maps the Y-up template into the Z-up world.
+    rotmats[:, 0] = rotmats[:, 0] @ rotations.axis_angle_to_matrix(torch.tensor([np.pi / 2, 0.0, 0.0], dtype=torch.float64))
+    expected = sk.forward_kinematics(skel, rotmats, translation, include_hands=True).numpy()
+    for frame in range(len(rotmats)):
+        _set_pose(ob, rotmats, translation, frame)
+        np.testing.assert_allclose(_world_heads(ob), expected[frame], atol=1e-4)
+
+
+def test_smpl_mesh_is_skinned_by_linear_blend_skinning(empty_scene):
+    skel = sk.default_skeleton()
+    ob = armature.build_smpl_armature(empty_scene, skel)
+    rng = np.random.default_rng(0)
+    rest = skel.rest_joints.numpy()
+    n_verts = 60
+    verts = rest[rng.integers(0, 24, n_verts)] + rng.normal(scale=0.03, size=(n_verts, 3))
+    weights = rng.random((n_verts, 24)) ** 4
+    weights /= weights.sum(1, keepdims=True)
+    model = {"v_template": verts, "f": np.array([[0, 1, 2], [2, 3, 4]]), "weights": weights}
+    body = armature.add_smpl_mesh(ob, model)
+    assert {g.name for g in body.vertex_groups} == set(sk.SMPL_JOINT_NAMES)
+
+    rotmats, translation = _random_pose(rng, frames=1)
+    rotmats[:, 0] = rotmats[:, 0] @ rotations.axis_angle_to_matrix(torch.tensor([np.pi / 2, 0.0, 0.0], dtype=torch.float64))
+    _set_pose(ob, rotmats, translation, 0)
+    evaluated = body.evaluated_get(bpy.context.evaluated_depsgraph_get()).to_mesh()
+    got = np.array([tuple(v.co) for v in evaluated.vertices])
+    mw = np.array(body.matrix_world)
+    got = got @ mw[:3, :3].T + mw[:3, 3]
+
+    # Linear blend skinning with the FK transforms: v' = Σ_j w_j (G_j (v − rest_j) + J_j).
+    joints = sk.forward_kinematics(skel, rotmats, translation, include_hands=True)[0].numpy()
+    local = torch.cat([rotmats[0], torch.eye(3, dtype=rotmats.dtype).expand(2, 3, 3)])
+    globals_ = [local[0].numpy()]
+    for j in range(1, 24):
+        globals_.append(globals_[sk.SMPL_PARENTS[j]] @ local[j].numpy())
+    expected = sum(weights[:, j:j + 1] * ((verts - rest[j]) @ globals_[j].T + joints[j]) for j in range(24))
+    np.testing.assert_allclose(got, expected, atol=1e-4)
