@@ -1,0 +1,217 @@
+"""compose(): a list of (text, frames) segments → one seamless Motion, the way FlowMDM does it.
+
+All segments are packed end to end into ONE sequence and denoised jointly (spec §3.4); the
+transitions live at the segment boundaries. Everything a caller can get wrong is checked here,
+before any tensor work, so mistakes surface as one clear message.
+"""
+from __future__ import annotations
+
+import numbers
+import warnings
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+
+from . import diffusion
+from .codecs import HumanMLCodec, to_z_up
+from .precision import resolve_precision
+from .sampler import Cancelled, CancelToken, sample
+from .skeleton import Skeleton, default_skeleton, forward_kinematics, inverse_kinematics
+
+__all__ = ["Cancelled", "Motion", "compose", "resolve_device", "validate_segments"]
+
+
+@dataclass
+class Motion:
+    """A generated composition. Arrays are numpy float32; joints are Z-up metres, SMPL order."""
+
+    features: np.ndarray  # [T, J] normalised model features
+    joints: np.ndarray  # [T, 22, 3]
+    rotations: np.ndarray | None  # [T, 22, 3, 3] local rotations (SMPL semantics, Z-up world)
+    translation: np.ndarray | None  # [T, 3] root translation
+    fps: float
+    lengths: list[int]
+    texts: list[str]
+    boundaries: list[int]  # frame where each segment after the first starts
+    dataset: str
+
+    def save_npz(self, path: str | Path) -> None:
+        arrays = dict(features=self.features, joints=self.joints, fps=np.float64(self.fps),
+                      lengths=np.asarray(self.lengths, dtype=np.int64),
+                      texts=np.asarray(self.texts, dtype=np.str_),
+                      boundaries=np.asarray(self.boundaries, dtype=np.int64),
+                      dataset=np.asarray(self.dataset))
+        if self.rotations is not None and self.translation is not None:
+            arrays.update(rotations=self.rotations, translation=self.translation)
+        with open(path, "wb") as handle:  # keep the exact name (np.savez appends .npz otherwise)
+            np.savez(handle, **arrays)
+
+    @classmethod
+    def load_npz(cls, path: str | Path) -> "Motion":
+        with np.load(path, allow_pickle=False) as data:
+            has_rotations = "rotations" in data and "translation" in data
+            return cls(features=data["features"], joints=data["joints"],
+                       rotations=data["rotations"] if has_rotations else None,
+                       translation=data["translation"] if has_rotations else None,
+                       fps=float(data["fps"]), lengths=[int(x) for x in data["lengths"]],
+                       texts=[str(x) for x in data["texts"]],
+                       boundaries=[int(x) for x in data["boundaries"]], dataset=str(data["dataset"]))
+
+
+def validate_segments(segments, config) -> tuple[list[str], list[int]]:
+    """Texts and frame counts, or ValueError; a warning for segments outside the trained range."""
+    if isinstance(segments, (str, bytes)) or not hasattr(segments, "__iter__"):
+        raise ValueError("segments must be a list of (text, frames) pairs")
+    segments = list(segments)
+    if not segments:
+        raise ValueError("segments is empty: give at least one (text, frames) pair")
+    texts, lengths = [], []
+    for i, segment in enumerate(segments, start=1):
+        if isinstance(segment, (str, bytes)) or not hasattr(segment, "__len__") or len(segment) != 2:
+            raise ValueError(f"segment {i} must be a (text, frames) pair, got {segment!r}")
+        text, frames = segment
+        if not isinstance(text, str):
+            raise ValueError(f"segment {i}: text must be a string, got {type(text).__name__}")
+        if not text.strip():
+            raise ValueError(f"segment {i}: text is empty; describe the action, e.g. 'walk forward'")
+        if isinstance(frames, bool) or not isinstance(frames, numbers.Integral):
+            raise ValueError(f"segment {i} ({text!r}): frames must be a whole number, got {frames!r}")
+        if frames <= 0:
+            raise ValueError(f"segment {i} ({text!r}): frames must be positive, got {frames}")
+        texts.append(text)
+        lengths.append(int(frames))
+    low, high, fps = config.min_segment_frames, config.max_segment_frames, config.fps
+    outside = [f"{i} ({n} frames)" for i, n in enumerate(lengths, start=1) if not low <= n <= high]
+    if outside:
+        warnings.warn(f"segment(s) {', '.join(outside)} outside the model's trained range of {low}-{high} "
+                      f"frames ({low / fps:.1f}-{high / fps:.1f} s at {fps:g} fps); expect weaker motion",
+                      stacklevel=3)
+    total = sum(lengths)
+    if total > config.max_total_frames:
+        raise ValueError(f"the composition has {total} frames, more than the supported maximum of "
+                         f"{config.max_total_frames}; split it into several compositions")
+    return texts, lengths
+
+
+def resolve_device(device: str | torch.device) -> torch.device:
+    """'auto', 'cpu', 'cuda', 'cuda:N' or 'mps' → an available torch.device, or ValueError."""
+    if isinstance(device, str) and device.strip().lower() == "auto":
+        if torch.cuda.is_available():
+            return torch.device("cuda")
+        mps = getattr(torch.backends, "mps", None)
+        return torch.device("mps" if mps is not None and mps.is_available() else "cpu")
+    try:
+        resolved = torch.device(device.strip().lower() if isinstance(device, str) else device)
+    except (RuntimeError, TypeError):
+        raise ValueError(f"unknown device {device!r}: use 'auto', 'cpu', 'cuda', 'cuda:N' or 'mps'") from None
+    if resolved.type == "cuda":
+        if not torch.cuda.is_available():
+            raise ValueError(f"device {device!r} asked for, but this torch has no usable CUDA GPU; use 'cpu'")
+        if resolved.index is not None and resolved.index >= torch.cuda.device_count():
+            raise ValueError(f"device {device!r}: only {torch.cuda.device_count()} CUDA device(s) are visible")
+    elif resolved.type == "mps":
+        mps = getattr(torch.backends, "mps", None)
+        if mps is None or not mps.is_available():
+            raise ValueError(f"device {device!r} asked for, but MPS is not available here; use 'cpu'")
+    elif resolved.type != "cpu":
+        raise ValueError(f"unsupported device {device!r}: use 'auto', 'cpu', 'cuda', 'cuda:N' or 'mps'")
+    return resolved
+
+
+@lru_cache(maxsize=16)
+def chain_schedule(steps: int, sampler: str, num_timesteps: int) -> diffusion.Schedule:
+    """DDIM uses guided-diffusion's strided "ddimN" grid when one exists, else even spacing."""
+    if sampler == "ddim":
+        try:
+            return diffusion.official_schedule(f"ddim{steps}", num_timesteps)
+        except ValueError:
+            pass
+    return diffusion.official_schedule(steps, num_timesteps)
+
+
+def _encode_texts(model, texts: list[str], device: torch.device) -> torch.Tensor:
+    """[1, S, clip_dim]; each distinct text is encoded once."""
+    unique = list(dict.fromkeys(texts))
+    encoded = model.text_encoder.encode(unique)
+    rows = [unique.index(text) for text in texts]
+    return encoded[rows].to(device=device, dtype=torch.float32)[None]
+
+
+def _decode(model, features: torch.Tensor, skeleton: Skeleton | None):
+    """features [T, J] → (joints, rotations, translation) on the CPU, Z-up world."""
+    skeleton = skeleton or default_skeleton()
+    if isinstance(model.codec, HumanMLCodec):
+        joints = to_z_up(model.codec.recover_joints(features))
+        rotations, translation = inverse_kinematics(skeleton, joints)
+    else:
+        rotations, translation = model.codec.decode(features)
+        joints = forward_kinematics(skeleton, rotations, translation)[:, :22]
+    return joints, rotations, translation
+
+
+def _model_device(model) -> torch.device:
+    parameter = next(model.parameters(), None)
+    return parameter.device if parameter is not None else torch.device("cpu")
+
+
+def compose(model, segments, steps: int = 50, guidance: float | None = None,
+            bpe_fraction: float | None = None, seed: int = 0, device: str | torch.device = "cpu",
+            precision: str = "auto", sampler: str = "ddpm",
+            progress: Callable[[int, int], None] | None = None, cancel: CancelToken | None = None,
+            skeleton: Skeleton | None = None) -> Motion:
+    """Generate one motion for `segments` [(text, frames), ...] in the model's frames and fps.
+
+    guidance / bpe_fraction default to the model's (Babel 1.5 / 0.125, HumanML3D 2.5 / 0.06).
+    `steps` < diffusion_steps respaces the chain; `sampler` picks ancestral DDPM or DDIM (eta 0).
+    `progress(step, total)` runs after every step; `cancel.is_set()` is checked between steps and
+    raises Cancelled. `skeleton` sets the bone lengths of the output joints/rotations.
+    """
+    config = model.config
+    texts, lengths = validate_segments(segments, config)
+    if sampler not in ("ddpm", "ddim"):
+        raise ValueError(f"sampler must be 'ddpm' or 'ddim', got {sampler!r}")
+    if isinstance(steps, bool) or not isinstance(steps, numbers.Integral) \
+            or not 1 <= steps <= config.diffusion_steps:
+        raise ValueError(f"steps must be a whole number from 1 to {config.diffusion_steps}, got {steps!r}")
+    guidance = config.guidance if guidance is None else float(guidance)
+    if config.cond_mask_prob == 0 and guidance != 1.0:
+        warnings.warn("this model was trained without text dropout, so guidance is fixed at 1", stacklevel=2)
+        guidance = 1.0
+    bpe_fraction = config.bpe_fraction if bpe_fraction is None else float(bpe_fraction)
+    if not 0.0 <= bpe_fraction <= 1.0:
+        raise ValueError(f"bpe_fraction must be between 0 and 1, got {bpe_fraction}")
+    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral):
+        raise ValueError(f"seed must be a whole number, got {seed!r}")
+    device = resolve_device(device)
+    numeric = resolve_precision(precision, device)
+
+    if _model_device(model) != device:
+        model.to(device)
+    text_features = _encode_texts(model, texts, device)
+    generator = torch.Generator().manual_seed(int(seed))
+    x_T = torch.randn((1, sum(lengths), config.feature_dim), generator=generator).to(device)
+    was_training = model.training
+    model.eval()
+    try:
+        x0 = sample(model, x_T, chain_schedule(int(steps), sampler, config.diffusion_steps), text_features,
+                    torch.tensor([lengths], device=device), guidance, bpe_fraction, method=sampler,
+                    num_timesteps=config.diffusion_steps, generator=generator, progress=progress,
+                    cancel=cancel, autocast=numeric.autocast)
+    finally:
+        model.train(was_training)
+
+    features = x0[0].float().cpu()
+    with torch.no_grad():
+        joints, rotations, translation = _decode(model, features, skeleton)
+    return Motion(features=features.numpy(), joints=joints.float().numpy(),
+                  rotations=rotations.float().numpy(), translation=translation.float().numpy(),
+                  fps=float(config.fps), lengths=lengths, texts=texts,
+                  boundaries=np.cumsum(lengths)[:-1].tolist(), dataset=config.dataset)
+
+
+# `model_core.compose.Cancelled` keeps working even where the package re-exports compose() itself.
+compose.Cancelled = Cancelled
