@@ -93,7 +93,7 @@ def default_skeleton() -> Skeleton:
 
 def load_smpl_skeleton(path) -> Skeleton:
     """24 joints (J_regressor @ v_template) from a user's SMPL / SMPL-H / SMPL-X .pkl or .npz file."""
-    from .smpl_file import model_joint_names, read_smpl_model
+    from .smpl_file import model_joint_names, read_smpl_model  # smpl_file imports this module
 
     model = read_smpl_model(path)
     joints = torch.from_numpy(model["J_regressor"] @ model["v_template"]).to(torch.float32)

@@ -1,13 +1,20 @@
 import json
 import math
+import os
+import pickle
+import sys
+import types
 
+import numpy as np
 import pytest
 import torch
 
 from model_core import rotations as rot
 from model_core.skeleton import (
     SMPL_JOINT_NAMES, SMPL_PARENTS, Skeleton, default_skeleton, forward_kinematics, inverse_kinematics,
+    load_smpl_skeleton,
 )
+from model_core.smpl_file import read_smpl_model
 
 
 def random_local_rotations(shape, seed, max_angle=math.pi, dtype=torch.float64):
@@ -173,3 +180,142 @@ def test_ik_is_continuous_on_smooth_motion():
     assert max_step_angle(local) < 3 * source_step
     quats = rot.continuous_quaternions(rot.matrix_to_quaternion(local))
     assert ((quats[1:] - quats[:-1]).norm(dim=-1) < 0.2).all()
+
+
+# --- SMPL model files (chumpy-free reading) --------------------------------------------------------
+
+def fake_pickling_modules():
+    """Modules named chumpy.ch and scipy.sparse._csc whose classes pickle the way the real ones do."""
+    chumpy, chumpy_ch, chumpy_ops = (types.ModuleType(n) for n in ("chumpy", "chumpy.ch", "chumpy.ch_ops"))
+    scipy, sparse, sparse_csc = (types.ModuleType(n) for n in ("scipy", "scipy.sparse", "scipy.sparse._csc"))
+
+    class Ch:
+        def __init__(self, x):
+            self.x, self._cache, self._parents = x, {"r": None}, {}
+            self._dirty_vars, self._itr, self._make_dense = set(), None, False
+
+        def __getstate__(self):  # chumpy drops its weak-reference caches when pickled
+            return {k: v for k, v in self.__dict__.items() if k not in ("_cache", "_parents")}
+
+    class add:  # a lazy chumpy expression: no stored value
+        def __init__(self, a, b):
+            self.a, self.b = a, b
+
+    class csc_matrix:
+        def __init__(self, dense):
+            cols = [np.nonzero(dense[:, j])[0] for j in range(dense.shape[1])]
+            self.indices = np.concatenate(cols).astype(np.int32)
+            self.indptr = np.concatenate([[0], np.cumsum([len(c) for c in cols])]).astype(np.int32)
+            self.data = np.concatenate([dense[c, j] for j, c in enumerate(cols)])
+            self._shape, self.maxprint = dense.shape, 50
+
+    for cls, module in ((Ch, chumpy_ch), (add, chumpy_ops), (csc_matrix, sparse_csc)):
+        cls.__module__, cls.__qualname__ = module.__name__, cls.__name__
+        setattr(module, cls.__name__, cls)
+    modules = {m.__name__: m for m in (chumpy, chumpy_ch, chumpy_ops, scipy, sparse, sparse_csc)}
+    return modules, Ch, add, csc_matrix
+
+
+def synthetic_model(num_joints, seed=0):
+    """v_template and a regressor in which each joint is the mean of its own 10 vertices."""
+    rng = np.random.default_rng(seed)
+    vertices = rng.normal(size=(num_joints * 10, 3))
+    regressor = np.kron(np.eye(num_joints), np.full((1, 10), 0.1))
+    return vertices, regressor
+
+
+def write_chumpy_pickle(path, num_joints, protocol, monkeypatch, shapedirs_expression=False):
+    vertices, regressor = synthetic_model(num_joints)
+    modules, Ch, add, csc_matrix = fake_pickling_modules()
+    with monkeypatch.context() as patch:
+        for name, module in modules.items():
+            patch.setitem(sys.modules, name, module)
+        kintree = np.stack([np.array([2**32 - 1] + list(range(num_joints - 1)), dtype=np.uint32),
+                            np.arange(num_joints, dtype=np.uint32)])
+        shapedirs = np.ones((vertices.shape[0], 3, 10))
+        data = {
+            "v_template": Ch(vertices), "J_regressor": csc_matrix(regressor), "kintree_table": kintree,
+            "weights": Ch(Ch(np.full((vertices.shape[0], num_joints), 1.0 / num_joints))),
+            "f": np.arange(30, dtype=np.uint32).reshape(10, 3), "bs_type": "lrotmin",
+            "shapedirs": add(Ch(shapedirs), Ch(shapedirs)) if shapedirs_expression else Ch(shapedirs),
+        }
+        path.write_bytes(pickle.dumps(data, protocol=protocol))
+    assert "chumpy" not in sys.modules  # the reader must not need the classes
+    return vertices, regressor
+
+
+@pytest.mark.parametrize("protocol", [0, 2, 5])
+def test_read_official_style_pickle_without_chumpy_or_scipy(tmp_path, monkeypatch, protocol):
+    path = tmp_path / "basicModel_m.pkl"
+    vertices, regressor = write_chumpy_pickle(path, 24, protocol, monkeypatch)
+    model = read_smpl_model(path)
+    assert np.array_equal(model["v_template"], vertices)
+    assert np.array_equal(model["J_regressor"], regressor)
+    assert model["kintree_table"][0, 0] == -1 and list(model["kintree_table"][0, 1:4]) == [0, 1, 2]
+    assert model["weights"].shape == (240, 24) and model["shapedirs"].shape == (240, 3, 10)
+    assert model["f"].dtype == np.int64 and model["f"].shape == (10, 3)
+    skel = load_smpl_skeleton(path)
+    assert skel.names == SMPL_JOINT_NAMES
+    assert torch.allclose(skel.rest_joints, torch.from_numpy(regressor @ vertices).float(), atol=1e-6)
+
+
+def test_smplh_file_hands_are_knuckle_means(tmp_path, monkeypatch):
+    path = tmp_path / "SMPLH_male.pkl"
+    vertices, regressor = write_chumpy_pickle(path, 52, 2, monkeypatch)
+    joints = torch.from_numpy(regressor @ vertices).float()
+    skel = load_smpl_skeleton(path)
+    assert skel.rest_joints.shape == (24, 3)
+    assert torch.allclose(skel.rest_joints[:22], joints[:22], atol=1e-6)
+    # SMPL-H hand order: index1-3, middle1-3, pinky1-3, ring1-3, thumb1-3 per hand, left first.
+    assert torch.allclose(skel.rest_joints[22], joints[[22, 25, 28, 31]].mean(0), atol=1e-6)
+    assert torch.allclose(skel.rest_joints[23], joints[[37, 40, 43, 46]].mean(0), atol=1e-6)
+
+
+def test_npz_model(tmp_path):
+    vertices, regressor = synthetic_model(52, seed=1)
+    path = tmp_path / "model.npz"
+    np.savez(path, v_template=vertices, J_regressor=regressor, f=np.zeros((4, 3), np.int32),
+             gender=np.array("male"))
+    model = read_smpl_model(path)
+    assert np.array_equal(model["J_regressor"], regressor) and "gender" not in model
+    assert torch.allclose(load_smpl_skeleton(path).rest_joints[:22], torch.from_numpy(regressor @ vertices)[:22].float())
+
+
+def test_foreign_and_broken_files_give_clear_errors(tmp_path, monkeypatch):
+    with pytest.raises(FileNotFoundError, match="not found"):
+        read_smpl_model(tmp_path / "missing.pkl")
+    expression = tmp_path / "expr.pkl"
+    write_chumpy_pickle(expression, 24, 2, monkeypatch, shapedirs_expression=True)
+    with pytest.raises(ValueError, match="chumpy chumpy.ch_ops.add expression"):
+        read_smpl_model(expression)
+    truncated = tmp_path / "truncated.pkl"
+    truncated.write_bytes(expression.read_bytes()[:500])
+    with pytest.raises(ValueError, match="not a readable SMPL model"):
+        read_smpl_model(truncated)
+    foreign = tmp_path / "foreign.pkl"
+    foreign.write_bytes(pickle.dumps({"weights": np.zeros(3)}))
+    with pytest.raises(ValueError, match=r"lacks \['v_template', 'J_regressor'\]"):
+        read_smpl_model(foreign)
+    listing = tmp_path / "list.pkl"
+    listing.write_bytes(pickle.dumps([1, 2, 3]))
+    with pytest.raises(ValueError, match="holds a list"):
+        read_smpl_model(listing)
+    vertices, regressor = synthetic_model(30)
+    odd = tmp_path / "odd.npz"
+    np.savez(odd, v_template=vertices, J_regressor=regressor)
+    with pytest.raises(ValueError, match="30 joints"):
+        load_smpl_skeleton(odd)
+
+
+class _RunsCode:
+    def __reduce__(self):
+        return (os.system, ("echo unsafe > flowmdm-unsafe-marker",))
+
+
+def test_pickle_that_would_run_code_is_refused(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    path = tmp_path / "evil.pkl"
+    path.write_bytes(pickle.dumps({"v_template": _RunsCode()}))
+    with pytest.raises(ValueError, match="system"):
+        read_smpl_model(path)
+    assert not (tmp_path / "flowmdm-unsafe-marker").exists()
