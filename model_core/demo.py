@@ -1,0 +1,29 @@
+"""The bundled demo model: a small FlowMDM trained on the procedural corpus, with a learned text encoder.
+
+No official weights, CLIP weights or motion datasets can be downloaded where this project is built, so the
+project trains its own model to compose real actions offline. `python -m model_core.training --preset demo`
+reproduces it (the exact command and seed are in the README); the result is stored at `DEMO_CHECKPOINT`.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+from .config import FlowMDMConfig
+from .text.learned import LearnedTextConfig
+
+DEMO_CHECKPOINT = Path(__file__).resolve().parent / "data" / "demo_model.pt"
+
+# The corpus is generated with this seed and size; the training RNG uses TRAIN_SEED.
+CORPUS_SEED = 0
+CORPUS_SEQUENCES = 3000
+TRAIN_SEED = 0
+
+
+def demo_config() -> FlowMDMConfig:
+    """Same architecture as the official model at a size a 2-core CPU trains in about an hour."""
+    return FlowMDMConfig(dataset="procedural", latent_dim=128, layers=4, num_heads=4, dim_head=32,
+                         ff_size=256, rpe_horizon=60, dropout=0.1)
+
+
+def demo_text_config() -> LearnedTextConfig:
+    return LearnedTextConfig(buckets=4096, dim=128, layers=2, heads=4, ff_size=256)

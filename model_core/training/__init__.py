@@ -1,0 +1,1 @@
+"""Training FlowMDM: datasets (procedural corpus, Babel, HumanML3D), the BPE training loop, checkpoints."""

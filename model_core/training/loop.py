@@ -1,0 +1,141 @@
+"""FlowMDM training (spec §3.5): x0 loss on valid frames, uniform timesteps, BPE training, CFG dropout.
+
+Each sample is a relative (RPE) sample with probability `bpe_training_ratio`, attending across segments;
+otherwise it is absolute (segment mask + per-segment APE). Each segment's text is dropped with probability
+`cond_mask_prob` so the model also learns the unconditional prediction used by classifier-free guidance.
+One optimizer step per iteration (the official loop stepped twice; we do not reproduce that quirk).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Callable
+
+import torch
+
+from ..checkpoint import save_checkpoint
+from ..diffusion import official_schedule, q_sample
+from .data import Batch, MotionDataset
+
+TIMESTEP_BANDS = 4          # loss is logged per quarter of the chain: [0, 250), [250, 500), ...
+
+
+@dataclass
+class TrainConfig:
+    steps: int = 1000
+    batch_size: int = 32
+    lr: float = 1e-4
+    weight_decay: float = 0.0
+    seed: int = 0
+    log_every: int = 50
+    save_every: int = 500
+    grad_clip: float | None = 1.0
+    bf16: bool = False          # autocast the forward in bf16 (CPUs with AMX, recent GPUs)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def batch_text_features(model, batch: Batch) -> torch.Tensor:
+    """[B, S, clip_dim] text features; differentiable when the text encoder is a trainable module."""
+    encoder = model.text_encoder
+    unique = list(dict.fromkeys(t for texts in batch.texts for t in texts))
+    trainable = isinstance(encoder, torch.nn.Module) and any(p.requires_grad for p in encoder.parameters())
+    features = encoder(unique) if trainable else encoder.encode(unique)              # [U, clip_dim]
+    row = {t: i for i, t in enumerate(unique)}
+    B, S = batch.lengths.shape
+    index = torch.zeros(B, S, dtype=torch.long)
+    for b, texts in enumerate(batch.texts):
+        index[b, : len(texts)] = torch.tensor([row[t] for t in texts])
+    out = features[index.view(-1).to(features.device)].view(B, S, -1)
+    return out * (batch.lengths > 0)[..., None].to(out)                             # absent segments: 0
+
+
+def training_loss(model, batch: Batch, schedule, generator: torch.Generator, bf16: bool = False):
+    """(mean loss, per-sample loss [B], timesteps [B]) for one batch."""
+    cfg = model.config
+    device = batch.features.device
+    B = batch.features.shape[0]
+    t = torch.randint(0, schedule.num_steps, (B,), generator=generator)
+    noise = torch.randn(batch.features.shape, generator=generator).to(device)
+    x_t = q_sample(schedule, batch.features, t, noise) * batch.valid[..., None]
+    relative = torch.rand(B, generator=generator) < cfg.bpe_training_ratio
+    drop = torch.rand(batch.lengths.shape, generator=generator) < cfg.cond_mask_prob
+    text = batch_text_features(model, batch)
+    with torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=bf16):
+        x0_hat = model.forward_train(x_t, t.to(device), text, batch.lengths, relative.to(device), drop.to(device))
+    error = ((x0_hat.float() - batch.features) ** 2).mean(dim=-1) * batch.valid      # [B, T]
+    per_sample = error.sum(dim=1) / batch.valid.sum(dim=1).clamp_min(1)
+    return per_sample.mean(), per_sample.detach(), t
+
+
+def trainable_parameters(model) -> list[torch.nn.Parameter]:
+    params = list(model.parameters())
+    if isinstance(model.text_encoder, torch.nn.Module):
+        params += [p for p in model.text_encoder.parameters() if p.requires_grad]
+    return params
+
+
+def train(model, dataset: MotionDataset, config: TrainConfig, out_path: str | Path,
+          resume_state: dict | None = None, log: Callable[[str], None] = print, progress: bool = True) -> dict:
+    """Train in place; saves `out_path` every `save_every` steps and at the end. Returns the final train state.
+
+    `resume_state` is the `train_state` stored in a checkpoint by this function: optimizer, step and RNG
+    continue where they stopped, so a resumed run equals an uninterrupted one.
+    """
+    from tqdm import tqdm
+
+    if dataset.feature_dim != model.config.feature_dim:
+        raise ValueError(f"dataset {dataset.name} has {dataset.feature_dim}-D features but the model expects "
+                         f"{model.config.feature_dim}-D")
+    schedule = official_schedule(model.config.diffusion_steps, model.config.diffusion_steps)
+    device = next(model.parameters()).device
+    params = trainable_parameters(model)
+    optimizer = torch.optim.AdamW(params, lr=config.lr, weight_decay=config.weight_decay)
+    generator = torch.Generator().manual_seed(config.seed)
+    step, history = 0, []
+    if resume_state is not None:
+        optimizer.load_state_dict(resume_state["optimizer"])
+        generator.set_state(resume_state["generator"])
+        step, history = int(resume_state["step"]), list(resume_state.get("history", []))
+
+    def state() -> dict:
+        return {"optimizer": optimizer.state_dict(), "generator": generator.get_state(), "step": step,
+                "history": history, "train_config": config.to_dict()}
+
+    model.train()
+    if isinstance(model.text_encoder, torch.nn.Module):
+        model.text_encoder.train()
+    band_sum, band_count = torch.zeros(TIMESTEP_BANDS), torch.zeros(TIMESTEP_BANDS)
+    started = time.perf_counter()
+    bar = tqdm(total=config.steps, initial=step, disable=not progress, desc="train", unit="step")
+    while step < config.steps:
+        batch = dataset.random_batch(config.batch_size, generator).to(device)
+        loss, per_sample, t = training_loss(model, batch, schedule, generator, config.bf16)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if config.grad_clip:
+            torch.nn.utils.clip_grad_norm_(params, config.grad_clip)
+        optimizer.step()
+        step += 1
+        band = (t * TIMESTEP_BANDS // schedule.num_steps).clamp(max=TIMESTEP_BANDS - 1)
+        band_sum.index_add_(0, band, per_sample.cpu())
+        band_count.index_add_(0, band, torch.ones_like(per_sample.cpu()))
+        bar.update(1)
+        bar.set_postfix(loss=f"{loss.item():.4f}")
+        if step % config.log_every == 0 or step == config.steps:
+            bands = (band_sum / band_count.clamp_min(1)).tolist()
+            history.append({"step": step, "loss": sum(bands) / len(bands), "bands": bands,
+                            "seconds": time.perf_counter() - started})
+            log(f"step {step}: loss by timestep band " + "  ".join(
+                f"[{i * schedule.num_steps // TIMESTEP_BANDS},{(i + 1) * schedule.num_steps // TIMESTEP_BANDS}) "
+                f"{b:.4f}" for i, b in enumerate(bands)))
+            band_sum.zero_(), band_count.zero_()
+        if step % config.save_every == 0 or step == config.steps:
+            model.eval()
+            save_checkpoint(out_path, model, train_state=state())
+            model.train()
+    bar.close()
+    model.eval()
+    return state()
