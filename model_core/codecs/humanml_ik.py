@@ -40,15 +40,13 @@ def qbetween(v0: Tensor, v1: Tensor) -> Tensor:
     perpendicular to a.
     """
     v0, v1 = torch.broadcast_tensors(v0.float(), v1.float())
-    axis = torch.linalg.cross(v0, v1, dim=-1)
-    w = torch.sqrt((v0 ** 2).sum(-1, keepdim=True) * (v1 ** 2).sum(-1, keepdim=True)) + (v0 * v1).sum(-1, keepdim=True)
-    quat = torch.cat([w, axis], dim=-1)
+    lengths = torch.sqrt((v0 ** 2).sum(-1, keepdim=True) * (v1 ** 2).sum(-1, keepdim=True))
+    quat = torch.cat([lengths + (v0 * v1).sum(-1, keepdim=True), torch.linalg.cross(v0, v1, dim=-1)], dim=-1)
     norm = quat.norm(dim=-1, keepdim=True)
     least_aligned = torch.nn.functional.one_hot(v0.abs().argmin(-1), 3).to(v0.dtype)
     perpendicular = torch.nn.functional.normalize(torch.linalg.cross(v0, least_aligned, dim=-1), dim=-1)
-    half_turn = torch.cat([torch.zeros_like(w), perpendicular], dim=-1)
-    scale = torch.sqrt((v0 ** 2).sum(-1, keepdim=True) * (v1 ** 2).sum(-1, keepdim=True))
-    return torch.where(norm <= 1e-6 * scale, half_turn, quat / norm.clamp_min(1e-30))
+    half_turn = torch.cat([torch.zeros_like(lengths), perpendicular], dim=-1)
+    return torch.where(norm <= 1e-6 * lengths, half_turn, quat / norm.clamp_min(1e-30))
 
 
 def qmul(a: Tensor, b: Tensor) -> Tensor:
