@@ -127,11 +127,13 @@ class BabelCodec:
         return (self.mean.to(features.device, features.dtype), self.std.to(features.device, features.dtype))
 
     def normalize(self, features: Tensor) -> Tensor:
+        features = torch.as_tensor(features)
         _check_last_dim(features, "BabelCodec.normalize")
         mean, std = self._stats_like(features)
         return (features - mean) / (std + STD_EPSILON)
 
     def denormalize(self, features: Tensor) -> Tensor:
+        features = torch.as_tensor(features)
         _check_last_dim(features, "BabelCodec.denormalize")
         mean, std = self._stats_like(features)
         return features * std + mean

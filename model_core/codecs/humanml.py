@@ -168,4 +168,6 @@ class HumanMLCodec:
 
     def recover_joints(self, features: Tensor) -> Tensor:
         """Normalised [..., T, 263] -> joints [..., T, 22, 3], Y-up, starting at the origin facing +Z."""
+        features = torch.as_tensor(features)
+        _check_features(features, "HumanMLCodec.recover_joints")
         return recover_from_ric(self.denormalize(features))
