@@ -9,7 +9,6 @@ import json
 import math
 from pathlib import Path
 
-import numpy as np
 import torch
 from torch import Tensor
 
@@ -73,7 +72,7 @@ def motion_from_features(features: Tensor) -> tuple[Tensor, Tensor]:
 
 
 def _as_stats_vector(values, name: str) -> Tensor:
-    vector = torch.as_tensor(np.asarray(values, dtype=np.float32))
+    vector = torch.as_tensor(values).detach().to("cpu", torch.float32).clone()
     if vector.shape != (FEATURE_DIM,):
         raise ValueError(f"Babel {name} must have shape ({FEATURE_DIM},), got {tuple(vector.shape)}")
     if not torch.isfinite(vector).all():

@@ -112,7 +112,7 @@ def features_from_joints(joints: Tensor) -> Tensor:
 
 
 def _load_stats_vector(values, name: str) -> Tensor:
-    vector = torch.as_tensor(np.asarray(values, dtype=np.float32))
+    vector = torch.as_tensor(values).detach().to("cpu", torch.float32).clone()
     if vector.shape != (FEATURE_DIM,):
         raise ValueError(f"HumanML3D {name} must have shape ({FEATURE_DIM},), got {tuple(vector.shape)}")
     if not torch.isfinite(vector).all():
