@@ -19,9 +19,9 @@ CORPUS_SEQUENCES = 3000
 TRAIN_SEED = 0
 
 
-def demo_config() -> FlowMDMConfig:
+def demo_config(dataset: str = "procedural") -> FlowMDMConfig:
     """Same architecture as the official model at a size a 2-core CPU trains in about an hour."""
-    return FlowMDMConfig(dataset="procedural", latent_dim=128, layers=4, num_heads=4, dim_head=32,
+    return FlowMDMConfig(dataset=dataset, latent_dim=128, layers=4, num_heads=4, dim_head=32,
                          ff_size=256, rpe_horizon=60, dropout=0.1)
 
 

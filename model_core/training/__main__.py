@@ -1,0 +1,118 @@
+"""Command line: train FlowMDM on the procedural corpus, Babel or HumanML3D.
+
+    python -m model_core.training --preset demo --out model_core/data/demo_model.pt
+    python -m model_core.training --dataset humanml --data-dir dataset/HumanML3D --clip ViT-B-32.pt --out run.pt
+    python -m model_core.training ... --resume        # continue the run stored at --out
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import torch
+
+from .. import demo
+from ..checkpoint import load_model
+from ..config import FlowMDMConfig
+from ..denoiser import FlowMDM
+from ..text import build_text_encoder
+from ..text.learned import LearnedTextConfig, LearnedTextEncoder
+from .loop import TrainConfig, train
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="python -m model_core.training", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--preset", choices=("demo", "tiny", "official"), default="demo",
+                   help="model size: the bundled demo model, a tiny test model, or the official 512x8")
+    p.add_argument("--dataset", choices=("procedural", "babel", "humanml"), default="procedural")
+    p.add_argument("--data-dir", type=Path, help="Babel folder (babel-smplh-30fps-male + babel-teach) or "
+                                                 "the HumanML3D release folder")
+    p.add_argument("--clip", type=Path, help="CLIP ViT-B/32 weights (Babel / HumanML3D training)")
+    p.add_argument("--sequences", type=int, default=demo.CORPUS_SEQUENCES, help="procedural corpus size")
+    p.add_argument("--corpus-seed", type=int, default=demo.CORPUS_SEED)
+    p.add_argument("--steps", type=int, default=20000)
+    p.add_argument("--batch-size", type=int, default=32)
+    p.add_argument("--lr", type=float, default=1e-4)
+    p.add_argument("--seed", type=int, default=demo.TRAIN_SEED)
+    p.add_argument("--save-every", type=int, default=500)
+    p.add_argument("--log-every", type=int, default=100)
+    p.add_argument("--threads", type=int, help="torch CPU threads")
+    p.add_argument("--bf16", action="store_true", help="bf16 autocast for the forward pass")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--out", type=Path, required=True, help="checkpoint written every --save-every steps")
+    p.add_argument("--resume", action="store_true", help="continue the run stored at --out")
+    return p.parse_args(argv)
+
+
+def build_dataset(args: argparse.Namespace):
+    """(dataset, codec) for the chosen source."""
+    if args.dataset == "procedural":
+        from .procedural import procedural_dataset
+        return procedural_dataset(args.corpus_seed, args.sequences)
+    if args.data_dir is None:
+        raise SystemExit(f"--dataset {args.dataset} needs --data-dir (the dataset folder in its published layout)")
+    if args.dataset == "babel":
+        from .babel_data import babel_dataset
+        return babel_dataset(args.data_dir)
+    from .humanml_data import humanml_dataset
+    return humanml_dataset(args.data_dir)
+
+
+def new_model(args: argparse.Namespace, codec) -> FlowMDM:
+    dataset_name = args.dataset
+    if args.preset == "demo":
+        config = demo.demo_config(dataset_name)
+    elif args.preset == "tiny":
+        config = FlowMDMConfig.tiny(dataset=dataset_name, feature_dim=None)
+    else:
+        config = FlowMDMConfig(dataset=dataset_name)
+    model = FlowMDM(config)
+    if dataset_name == "procedural":
+        text_config = demo.demo_text_config() if args.preset != "tiny" else LearnedTextConfig(
+            buckets=512, dim=32, layers=1, heads=2, ff_size=64)
+        model.text_encoder = LearnedTextEncoder(text_config)
+    else:
+        if args.clip is None:
+            raise SystemExit(f"--dataset {dataset_name} conditions on CLIP: pass --clip ViT-B-32.pt")
+        model.text_encoder = build_text_encoder({"kind": "clip", "hml_20_tokens": False}, args.clip, args.device)
+    model.codec = codec
+    return model
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    if args.out.exists() and not args.resume:
+        print(f"error: {args.out} exists; pass --resume to continue that run or choose another --out",
+              file=sys.stderr)
+        return 2
+    dataset, codec = build_dataset(args)
+    print(f"{dataset.name}: {len(dataset)} samples, {sum(s.features.shape[0] for s in dataset.samples)} frames")
+    resume_state = None
+    if args.resume:
+        if not args.out.exists():
+            print(f"error: --resume given but {args.out} does not exist", file=sys.stderr)
+            return 2
+        model = load_model(args.out, clip_path=args.clip, device=args.device)
+        resume_state = torch.load(args.out, map_location="cpu", weights_only=True).get("train_state")
+        if resume_state is None:
+            print(f"error: {args.out} holds no training state to resume", file=sys.stderr)
+            return 2
+    else:
+        model = new_model(args, codec).to(args.device)
+    if isinstance(model.text_encoder, torch.nn.Module):
+        model.text_encoder.to(args.device)
+    n_params = sum(p.numel() for p in model.parameters())
+    print(f"model: {n_params / 1e6:.2f} M denoiser parameters, config {model.config.to_dict()}")
+    config = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, seed=args.seed,
+                         save_every=args.save_every, log_every=args.log_every, bf16=args.bf16)
+    train(model, dataset, config, args.out, resume_state=resume_state)
+    print(f"saved {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
