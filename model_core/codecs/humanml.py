@@ -88,9 +88,10 @@ def features_from_joints(joints: Tensor) -> Tensor:
     positions = positions - positions[..., 1].min() * positions.new_tensor([0.0, 1.0, 0.0])
     first = positions[0]
     positions = positions - first[0] * positions.new_tensor([1.0, 0.0, 1.0])
-    # Face +Z. Here both terms of across run right minus left (unlike the IK's quirk).
-    _, _, right_shoulder, left_shoulder = FACE_JOINTS
-    across = (first[2] - first[1]) + (first[right_shoulder] - first[left_shoulder])
+    # Face +Z. process_file names the same indices (r_hip, l_hip, sdr_r, sdr_l), so here both terms of
+    # across run right minus left (unlike the IK's quirk).
+    right_hip, left_hip, right_shoulder, left_shoulder = FACE_JOINTS
+    across = (first[right_hip] - first[left_hip]) + (first[right_shoulder] - first[left_shoulder])
     across = across / across.norm()
     forward = torch.linalg.cross(across.new_tensor([0.0, 1.0, 0.0]), across, dim=-1)
     turn = qbetween(forward / forward.norm(), forward.new_tensor([0.0, 0.0, 1.0]))
