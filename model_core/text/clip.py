@@ -12,6 +12,7 @@ import contextlib
 import functools
 import logging
 import os
+import warnings
 import zipfile
 from pathlib import Path
 from typing import Iterator, Sequence
@@ -117,7 +118,9 @@ def read_clip_state_dict(path: Path) -> dict[str, torch.Tensor]:
     open_clip = _open_clip()
     try:
         if _is_torchscript(path):
-            state = torch.jit.load(str(path), map_location="cpu").state_dict()
+            with warnings.catch_warnings():  # "torch.jit.load is deprecated": it is OpenAI's format
+                warnings.simplefilter("ignore", DeprecationWarning)
+                state = torch.jit.load(str(path), map_location="cpu").state_dict()
         else:
             state = open_clip.factory.load_state_dict(str(path), device="cpu", weights_only=True)
     except Exception as error:  # noqa: BLE001 - re-raised with the file named
