@@ -15,7 +15,7 @@ from typing import Iterator
 import bpy
 import numpy as np
 
-IS_SLOTTED = hasattr(bpy.types.Action, "fcurve_ensure_for_datablock")  # 4.4+
+IS_SLOTTED = "fcurve_ensure_for_datablock" in bpy.types.Action.bl_rna.functions  # 4.4+
 HAS_GROUP_NAME = bpy.app.version >= (5, 0, 0)
 LINEAR = bpy.types.Keyframe.bl_rna.properties["interpolation"].enum_items["LINEAR"].value
 

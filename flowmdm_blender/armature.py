@@ -110,20 +110,38 @@ def find_armature(scene: bpy.types.Scene, name: str = ARMATURE_NAME) -> bpy.type
     return ob if ob is not None and ob.type == "ARMATURE" and "flowmdm_rest_joints" in ob else None
 
 
-def _field(model, key):
-    return model[key] if isinstance(model, dict) else getattr(model, key)
+def smpl_bone_weights(weights: np.ndarray) -> np.ndarray:
+    """Skinning weights [V,24] for the 24 SMPL bones from an SMPL (24), SMPL-H (52) or SMPL-X (55)
+    model: finger joints fold into the hand bone, SMPL-X's jaw and eyes into the head."""
+    weights = np.asarray(weights, dtype=np.float64)
+    count = weights.shape[1]
+    if count == 24:
+        return weights
+    if count not in (52, 55):
+        raise ValueError(f"Skinning weights for {count} joints: expected an SMPL (24), SMPL-H (52) or SMPL-X (55) model")
+    fingers = 22 if count == 52 else 25  # SMPL-X has jaw and two eyes before the fingers
+    out = np.zeros((weights.shape[0], 24))
+    out[:, :22] = weights[:, :22]
+    out[:, 15] += weights[:, 22:fingers].sum(1)
+    out[:, 22] = weights[:, fingers:fingers + 15].sum(1)
+    out[:, 23] = weights[:, fingers + 15:fingers + 30].sum(1)
+    return out
 
 
-def add_smpl_mesh(armature: bpy.types.Object, smpl_model, name: str = "FlowMDM SMPL body") -> bpy.types.Object:
-    """Skin the SMPL template mesh to ``armature`` (linear blend skinning, one vertex group per joint).
+def add_smpl_mesh(armature: bpy.types.Object, smpl_model: dict, name: str = "FlowMDM SMPL body") -> bpy.types.Object:
+    """Skin the SMPL template mesh to ``armature`` (linear blend skinning, one vertex group per bone).
 
     ``smpl_model`` is what ``model_core.smpl_file.read_smpl_model`` returns (``v_template`` [V,3],
-    ``f`` [F,3], ``weights`` [V,24]). The mesh is parented to the armature without offset, so its
-    template-frame vertices sit on the identity-rest bones.
+    ``f`` [F,3], ``weights`` [V,J]). The mesh is parented to the armature without offset, so its
+    template-frame vertices sit on the identity-rest bones. No pose or shape blend shapes: Blender's
+    armature modifier is plain linear blend skinning.
     """
-    verts = _np(_field(smpl_model, "v_template"))
-    faces = np.asarray(_field(smpl_model, "f"), dtype=np.int64)
-    weights = _np(_field(smpl_model, "weights"))
+    missing = [key for key in ("v_template", "f", "weights") if key not in smpl_model]
+    if missing:
+        raise ValueError(f"The SMPL model has no {missing}: a body mesh needs faces and skinning weights")
+    verts = _np(smpl_model["v_template"])
+    faces = np.asarray(smpl_model["f"], dtype=np.int64)
+    weights = smpl_bone_weights(smpl_model["weights"])
     mesh = bpy.data.meshes.new(name)
     mesh.from_pydata(verts.tolist(), [], faces.tolist())
     mesh.update()
@@ -131,13 +149,17 @@ def add_smpl_mesh(armature: bpy.types.Object, smpl_model, name: str = "FlowMDM S
     for collection in armature.users_collection:
         collection.objects.link(ob)
     ob.parent = armature
-    joint_names = list(armature["flowmdm_joint_names"])
-    for j, bone_name in enumerate(joint_names[: weights.shape[1]]):
+    for j, bone_name in enumerate(list(armature["flowmdm_joint_names"])[:24]):
         group = ob.vertex_groups.new(name=bone_name)
         influenced = np.nonzero(weights[:, j] > 0)[0]
-        for value in np.unique(weights[influenced, j]):  # one call per distinct weight, not per vertex
-            group.add(influenced[weights[influenced, j] == value].tolist(), float(value), "REPLACE")
+        for vertex in influenced:
+            group.add([int(vertex)], float(weights[vertex, j]), "REPLACE")
     modifier = ob.modifiers.new("Armature", "ARMATURE")
     modifier.object = armature
     modifier.use_vertex_groups = True
     return ob
+
+
+def add_smpl_mesh_from_file(armature: bpy.types.Object, path) -> bpy.types.Object:
+    """``add_smpl_mesh`` for the user's SMPL / SMPL-H / SMPL-X model file (.pkl or .npz)."""
+    return add_smpl_mesh(armature, submodule("smpl_file").read_smpl_model(path))

@@ -1,4 +1,6 @@
 """The SMPL armature stands upright and poses exactly as model_core's forward kinematics."""
+import pickle
+
 import bpy
 import numpy as np
 import pytest
@@ -74,18 +76,32 @@ def test_random_poses_match_forward_kinematics(empty_scene):
         np.testing.assert_allclose(_world_heads(ob), expected[frame], atol=1e-4)
 
 
-def test_smpl_mesh_is_skinned_by_linear_blend_skinning(empty_scene):
-    skel = sk.default_skeleton()
-    ob = armature.build_smpl_armature(empty_scene, skel)
-    rng = np.random.default_rng(0)
-    rest = skel.rest_joints.numpy()
-    n_verts = 60
-    verts = rest[rng.integers(0, 24, n_verts)] + rng.normal(scale=0.03, size=(n_verts, 3))
+def _write_synthetic_smpl_file(path, rng, n_verts=60):
+    """A tiny model file with the official SMPL keys (real files have 6890 vertices)."""
+    centres = sk.default_skeleton().rest_joints.numpy()
+    verts = centres[rng.integers(0, 24, n_verts)] + rng.normal(scale=0.03, size=(n_verts, 3))
+    regressor = rng.random((24, n_verts))
+    regressor /= regressor.sum(1, keepdims=True)
     weights = rng.random((n_verts, 24)) ** 4
     weights /= weights.sum(1, keepdims=True)
-    model = {"v_template": verts, "f": np.array([[0, 1, 2], [2, 3, 4]]), "weights": weights}
-    body = armature.add_smpl_mesh(ob, model)
+    kintree = np.array([[2**32 - 1] + list(sk.SMPL_PARENTS[1:]), list(range(24))], dtype=np.uint32)
+    model = {"v_template": verts, "f": rng.integers(0, n_verts, (20, 3)), "weights": weights,
+             "J_regressor": regressor, "kintree_table": kintree,
+             "shapedirs": np.zeros((n_verts, 3, 10)), "posedirs": np.zeros((n_verts, 3, 207))}
+    with open(path, "wb") as handle:
+        pickle.dump(model, handle)
+    return verts, weights
+
+
+def test_smpl_mesh_from_model_file_is_skinned_by_linear_blend_skinning(empty_scene, tmp_path):
+    rng = np.random.default_rng(0)
+    path = tmp_path / "SMPL_NEUTRAL.pkl"
+    verts, weights = _write_synthetic_smpl_file(path, rng)
+    skel = sk.load_smpl_skeleton(path)
+    ob = armature.build_smpl_armature(empty_scene, skel)
+    body = armature.add_smpl_mesh_from_file(ob, path)
     assert {g.name for g in body.vertex_groups} == set(sk.SMPL_JOINT_NAMES)
+    rest = skel.rest_joints.numpy()
 
     rotmats, translation = _random_pose(rng, frames=1)
     rotmats[:, 0] = rotmats[:, 0] @ rotations.axis_angle_to_matrix(torch.tensor([np.pi / 2, 0.0, 0.0], dtype=torch.float64))

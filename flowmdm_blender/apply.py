@@ -1,0 +1,87 @@
+"""Put a generated Motion into the scene: armature, a new take, markers, jerk channel, trajectories.
+
+This is the one entry point the generate operator and the batch command call with a result. It writes
+bpy data, so it runs on the main thread only (the worker thread hands the Motion over a queue).
+"""
+from __future__ import annotations
+
+import json
+import threading
+import time
+
+import bpy
+
+from . import keyframes, takes, trajectories
+from .armature import ARMATURE_NAME, build_smpl_armature, find_armature, rest_joints_of
+from .engine import submodule
+from .takes import TakeInfo
+
+
+def skeleton_of(ob: bpy.types.Object):
+    """The model_core Skeleton an existing armature was built from."""
+    import torch
+    skeleton = submodule("skeleton")
+    names = tuple(ob["flowmdm_joint_names"])
+    parents = tuple(names.index(ob.data.bones[n].parent.name) if ob.data.bones[n].parent else -1 for n in names)
+    return skeleton.Skeleton(names=names, parents=parents, rest_joints=torch.from_numpy(rest_joints_of(ob)))
+
+
+def show_attribute_colors(screens=None) -> None:
+    """Let Solid-mode 3D views show colour attributes, so the trajectories appear coloured there."""
+    for screen in screens if screens is not None else bpy.data.screens:
+        for area in screen.areas:
+            for space in area.spaces:
+                if space.type == "VIEW_3D" and space.shading.type == "SOLID":
+                    space.shading.color_type = "VERTEX"
+
+
+def apply_motion(scene: bpy.types.Scene, motion, *, seed: int | None, skeleton=None,
+                 frame_start: int | None = None, show_trajectories: bool = True,
+                 smpl_model_path=None) -> TakeInfo:
+    """Write ``motion`` as a new take on the scene's FlowMDM armature (built on first use).
+
+    ``skeleton`` (a model_core Skeleton) shapes a new armature; an existing one keeps its own rest
+    joints. ``smpl_model_path`` (the user's SMPL file) adds the skinned body mesh to a new armature.
+    The scene's frame range is set to cover the motion, resampled to the scene's fps.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        raise RuntimeError("apply_motion writes Blender data: call it from the main thread")
+    ob = find_armature(scene)
+    if ob is None:
+        if skeleton is None:
+            sk = submodule("skeleton")
+            skeleton = sk.load_smpl_skeleton(smpl_model_path) if smpl_model_path else sk.default_skeleton()
+        ob = build_smpl_armature(scene, skeleton, name=ARMATURE_NAME)
+        if smpl_model_path:
+            from .armature import add_smpl_mesh_from_file
+            add_smpl_mesh_from_file(ob, smpl_model_path)
+    skeleton = skeleton_of(ob)
+
+    start = scene.frame_start if frame_start is None else int(frame_start)
+    fps = keyframes.scene_fps(scene)
+    sampled = keyframes.sample_motion(motion, skeleton, fps, start)
+
+    action, number = takes.new_take(ob, seed)
+    began = time.perf_counter()
+    n_keys = keyframes.write_pose_action(ob, action, sampled)
+    keyframes.write_jerk_channel(ob, action, sampled.frames, keyframes.frame_jerk(motion, sampled))
+    keyframe_seconds = time.perf_counter() - began
+    end = int(sampled.frames[-1])
+    action["flowmdm_texts"] = json.dumps(list(motion.texts))
+    action["flowmdm_frame_range"] = [start, end]
+
+    keyframes.set_boundary_markers(scene, motion, start, fps)
+    transitions = trajectories.transition_metrics(motion, frame_start=start, target_fps=fps)
+    trajectories.store_transition_metrics(ob, transitions, action)
+
+    scene.frame_start, scene.frame_end = start, end
+    if show_trajectories:
+        import torch
+        joints = submodule("skeleton").forward_kinematics(
+            skeleton, torch.from_numpy(sampled.rotmats()), torch.from_numpy(sampled.translation), include_hands=True)
+        trajectories.build_trajectories(scene, joints.numpy())
+        show_attribute_colors()
+    else:
+        trajectories.remove_trajectories()
+    return TakeInfo(action_name=action.name, number=number, seed=seed, frame_start=start, frame_end=end,
+                    transitions=transitions, n_keys=n_keys, keyframe_seconds=keyframe_seconds)

@@ -1,0 +1,178 @@
+"""Bulk keyframe writer: a model_core Motion → one action on the SMPL armature.
+
+Keys are written with ``keyframe_points.add`` + ``foreach_set`` (about 200× faster than a
+``keyframe_insert`` loop). The motion is resampled from the model's fps to the scene's: slerp for
+rotations, linear for the root, so a 30 fps Babel motion plays at the right speed in a 24 fps scene.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+
+import bpy
+import numpy as np
+
+from . import action_compat
+from .armature import PELVIS_CORRECTION, _np, pelvis_location, rest_joints_of
+from .engine import submodule
+
+BODY_JOINTS = 22
+JERK_PROPERTY = "flowmdm_jerk"
+MARKERS_PROPERTY = "flowmdm_markers"  # scene property: the markers this extension made (JSON)
+
+
+def scene_fps(scene: bpy.types.Scene) -> float:
+    return scene.render.fps / scene.render.fps_base
+
+
+@dataclass
+class SampledMotion:
+    """A motion at scene frames, in model_core semantics (Z-up world, SMPL local rotations)."""
+    frames: np.ndarray        # [K] scene frame numbers
+    times: np.ndarray         # [K] the same instants in model frames (fractional)
+    quaternions: np.ndarray   # [K, 22, 4] local rotations (w, x, y, z), sign-continuous in time
+    translation: np.ndarray   # [K, 3]
+
+    def rotmats(self) -> np.ndarray:
+        rotations = submodule("rotations")
+        import torch
+        return rotations.quaternion_to_matrix(torch.from_numpy(self.quaternions)).numpy()
+
+
+def motion_rotations(motion, skeleton) -> tuple[np.ndarray, np.ndarray]:
+    """Local rotations [T,22,3,3] and root translation [T,3]: the model's own, or IK of its joints
+    (HumanML3D gives joint positions only)."""
+    if motion.rotations is not None and motion.translation is not None:
+        return _np(motion.rotations)[:, :BODY_JOINTS], _np(motion.translation)
+    import torch
+    rotmats, translation = submodule("skeleton").inverse_kinematics(
+        skeleton, torch.as_tensor(_np(motion.joints)))
+    return _np(rotmats), _np(translation)
+
+
+def resample_times(n_model_frames: int, model_fps: float, target_fps: float) -> np.ndarray:
+    """Model-frame instants of each target frame, covering the motion: [0, r, 2r, …] with r = model/target."""
+    step = model_fps / target_fps
+    count = int(np.floor((n_model_frames - 1) / step + 1e-9)) + 1
+    return np.arange(count) * step
+
+
+def slerp_series(quaternions: np.ndarray, times: np.ndarray) -> np.ndarray:
+    """Sample a sign-continuous quaternion series [T,...,4] at fractional indices ``times`` [K]."""
+    lo = np.clip(np.floor(times).astype(np.int64), 0, len(quaternions) - 1)
+    hi = np.minimum(lo + 1, len(quaternions) - 1)
+    u = (times - lo)[:, None, None]
+    a, b = quaternions[lo], quaternions[hi]
+    cos = np.clip((a * b).sum(-1, keepdims=True), -1.0, 1.0)  # ≥ 0: the series is continuous
+    angle = np.arccos(cos)
+    sin = np.sin(angle)
+    near = sin < 1e-6  # nearly equal: linear interpolation is exact to rounding
+    safe_sin = np.where(near, 1.0, sin)
+    wa = np.where(near, 1.0 - u, np.sin((1.0 - u) * angle) / safe_sin)
+    wb = np.where(near, u, np.sin(u * angle) / safe_sin)
+    out = wa * a + wb * b
+    return out / np.linalg.norm(out, axis=-1, keepdims=True)
+
+
+def lerp_series(values: np.ndarray, times: np.ndarray) -> np.ndarray:
+    """Linear interpolation of a series [T,...] at fractional indices ``times`` [K]."""
+    lo = np.clip(np.floor(times).astype(np.int64), 0, len(values) - 1)
+    hi = np.minimum(lo + 1, len(values) - 1)
+    u = (times - lo).reshape((-1,) + (1,) * (values.ndim - 1))
+    return (1.0 - u) * values[lo] + u * values[hi]
+
+
+def sample_motion(motion, skeleton, target_fps: float, frame_start: int) -> SampledMotion:
+    import torch
+    rotations = submodule("rotations")
+    rotmats, translation = motion_rotations(motion, skeleton)
+    quats = rotations.matrix_to_quaternion(torch.from_numpy(rotmats))
+    quats = rotations.continuous_quaternions(quats).numpy().astype(np.float64)
+    times = resample_times(len(rotmats), float(motion.fps), target_fps)
+    return SampledMotion(frames=frame_start + np.arange(len(times), dtype=np.float64), times=times,
+                         quaternions=slerp_series(quats, times), translation=lerp_series(translation, times))
+
+
+def _quaternion_left_multiply(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """p ⊗ q for a fixed p [4] and a series q [...,4]."""
+    w1, x1, y1, z1 = p
+    w2, x2, y2, z2 = np.moveaxis(q, -1, 0)
+    return np.stack([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+                     w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+                     w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2], axis=-1)
+
+
+def pose_channels(sampled: SampledMotion, rest: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pose-bone quaternions [K,22,4] and pelvis location [K,3] for the identity-rest armature."""
+    quats = sampled.quaternions.copy()
+    # Rx(−90°) · G on the pelvis; a fixed left factor keeps the series sign-continuous.
+    quats[:, 0] = _quaternion_left_multiply(PELVIS_CORRECTION, quats[:, 0])
+    return quats, pelvis_location(sampled.translation, rest[0])
+
+
+def write_pose_action(ob: bpy.types.Object, action: bpy.types.Action, sampled: SampledMotion) -> int:
+    """Key every scene frame of the 22 body bones (hands held at identity) and the pelvis location.
+
+    ``action`` must be assigned to ``ob``. Returns the number of keys written.
+    """
+    rest = rest_joints_of(ob)
+    names = list(ob["flowmdm_joint_names"])
+    quats, location = pose_channels(sampled, rest)
+    frames, n_keys = sampled.frames, 0
+    identity = np.array([1.0, 0.0, 0.0, 0.0])
+    for j, bone in enumerate(names):
+        path = f'pose.bones["{bone}"].rotation_quaternion'
+        for c in range(4):
+            values = quats[:, j, c] if j < BODY_JOINTS else np.full(len(frames), identity[c])
+            action_compat.write_keys(action_compat.ensure_fcurve(action, ob, path, c, bone), frames, values)
+            n_keys += len(frames)
+    path = f'pose.bones["{names[0]}"].location'
+    for c in range(3):
+        action_compat.write_keys(action_compat.ensure_fcurve(action, ob, path, c, names[0]), frames, location[:, c])
+        n_keys += len(frames)
+    return n_keys
+
+
+def frame_jerk(motion, sampled: SampledMotion) -> np.ndarray:
+    """Per-scene-frame jerk: max over the body joints of model_core's per-joint jerk (model fps units,
+    as Peak Jerk), linearly resampled to the scene frames."""
+    import torch
+    jerk = _np(submodule("metrics").per_joint_jerk(torch.as_tensor(_np(motion.joints))))  # [T, J]
+    return lerp_series(jerk.max(axis=1), sampled.times)
+
+
+def write_jerk_channel(ob: bpy.types.Object, action: bpy.types.Action, frames: np.ndarray,
+                       jerk: np.ndarray) -> None:
+    """``ob["flowmdm_jerk"]`` keyed per frame, so the Graph Editor shows the jerk under the timeline."""
+    ob[JERK_PROPERTY] = float(jerk[0])
+    fcurve = action_compat.ensure_fcurve(action, ob, f'["{JERK_PROPERTY}"]', 0, "FlowMDM")
+    action_compat.write_keys(fcurve, frames, jerk)
+
+
+def boundary_frames(motion, frame_start: int, target_fps: float) -> list[int]:
+    """Scene frames where each segment starts (the first included)."""
+    starts = [0] + [int(b) for b in motion.boundaries]
+    return [frame_start + int(round(s * target_fps / float(motion.fps))) for s in starts]
+
+
+def set_boundary_markers(scene: bpy.types.Scene, motion, frame_start: int, target_fps: float) -> list:
+    """Replace the markers this extension made before with one per segment start, named by its text.
+
+    Markers the user made are left alone: only those recorded in ``scene["flowmdm_markers"]`` go.
+    """
+    remove_boundary_markers(scene)
+    made = []
+    for text, frame in zip(motion.texts, boundary_frames(motion, frame_start, target_fps)):
+        marker = scene.timeline_markers.new(str(text)[:63], frame=frame)
+        made.append([marker.name, marker.frame])
+    scene[MARKERS_PROPERTY] = json.dumps(made)
+    return made
+
+
+def remove_boundary_markers(scene: bpy.types.Scene) -> None:
+    made = {(n, f) for n, f in json.loads(scene.get(MARKERS_PROPERTY, "[]"))}
+    for marker in list(scene.timeline_markers):
+        if (marker.name, marker.frame) in made:
+            scene.timeline_markers.remove(marker)
+    scene[MARKERS_PROPERTY] = "[]"

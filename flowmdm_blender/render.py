@@ -1,0 +1,169 @@
+"""Headless preview renders of an applied motion: a still (PNG) or an animation (H.264 MP4).
+
+Workbench is the default: it is the fast one and, with colour type "Attribute" ('VERTEX'), it shows
+the trajectories' jerk colours exactly as the Solid viewport does. EEVEE and Cycles read the same
+colours through the trajectory material. A camera framing the motion and a light are added only
+when the scene has none.
+"""
+from __future__ import annotations
+
+import math
+import os
+import warnings
+from pathlib import Path
+
+import bpy
+import numpy as np
+from mathutils import Vector
+
+from .armature import find_armature
+from .trajectories import COLLECTION, sample_armature_joints
+
+CAMERA_NAME, LIGHT_NAME = "FlowMDM Camera", "FlowMDM Light"
+EEVEE = "BLENDER_EEVEE" if bpy.app.version >= (5, 0, 0) else "BLENDER_EEVEE_NEXT"
+ENGINES = {"WORKBENCH": "BLENDER_WORKBENCH", "EEVEE": EEVEE, "CYCLES": "CYCLES"}
+BODY_MARGIN = 0.35  # metres around the traced joints: head, feet and arms reach past them
+
+
+def engine_id(engine: str) -> str:
+    """Blender's identifier for "WORKBENCH" | "EEVEE" | "CYCLES" in this Blender version."""
+    key = engine.upper().replace("BLENDER_", "").replace("_NEXT", "")
+    if key not in ENGINES:
+        raise ValueError(f"Unknown render engine {engine!r}: use one of {sorted(ENGINES)}")
+    return ENGINES[key]
+
+
+def motion_bounds(scene: bpy.types.Scene) -> tuple[np.ndarray, np.ndarray]:
+    """World bounding box of what should be in view: the trajectories, else the armature over its
+    frames, else every mesh in the scene."""
+    points = []
+    collection = bpy.data.collections.get(COLLECTION)
+    if collection is not None:
+        for ob in collection.objects:
+            mw = np.array(ob.matrix_world)
+            co = np.empty(3 * len(ob.data.vertices))
+            ob.data.vertices.foreach_get("co", co)
+            points.append(co.reshape(-1, 3) @ mw[:3, :3].T + mw[:3, 3])
+    armature = find_armature(scene)
+    if armature is not None:
+        step = max(1, (scene.frame_end - scene.frame_start) // 8)
+        joints = sample_armature_joints(scene, armature, scene.frame_start, scene.frame_end)[::step]
+        points.append(joints.reshape(-1, 3))
+    if not points:
+        for ob in scene.objects:
+            if ob.type == "MESH":
+                points.append(np.array([tuple(ob.matrix_world @ Vector(c)) for c in ob.bound_box]))
+    if not points:
+        return np.full(3, -1.0), np.full(3, 1.0)
+    points = np.concatenate(points)
+    return points.min(0) - BODY_MARGIN, points.max(0) + BODY_MARGIN
+
+
+def ensure_camera(scene: bpy.types.Scene, resolution) -> bpy.types.Object:
+    """The scene camera; if there is none (or it is ours), place ours to frame the motion from a 3/4 view."""
+    if scene.camera is not None and scene.camera.name != CAMERA_NAME:
+        return scene.camera
+    camera = bpy.data.objects.get(CAMERA_NAME)
+    if camera is None:
+        camera = bpy.data.objects.new(CAMERA_NAME, bpy.data.cameras.new(CAMERA_NAME))
+        scene.collection.objects.link(camera)
+    low, high = motion_bounds(scene)
+    centre, radius = (low + high) / 2, float(np.linalg.norm(high - low) / 2)
+    width, height = resolution
+    data = camera.data
+    data.sensor_fit = "AUTO"
+    half_wide = math.atan(data.sensor_width / (2 * data.lens))  # AUTO fits the sensor to the longer side
+    aspect = min(width, height) / max(width, height)
+    half_narrow = math.atan(math.tan(half_wide) * aspect)
+    distance = radius / math.sin(half_narrow)
+    direction = Vector((0.55, -1.0, 0.45)).normalized()
+    camera.location = Vector(centre) + direction * distance
+    camera.rotation_mode = "QUATERNION"
+    camera.rotation_quaternion = (-direction).to_track_quat("-Z", "Y")
+    data.clip_end = max(100.0, 4 * distance)
+    scene.camera = camera
+    return camera
+
+
+def ensure_light(scene: bpy.types.Scene) -> None:
+    if any(ob.type == "LIGHT" for ob in scene.objects):
+        return
+    light = bpy.data.objects.new(LIGHT_NAME, bpy.data.lights.new(LIGHT_NAME, "SUN"))
+    light.data.energy = 3.0
+    light.rotation_euler = (math.radians(40), math.radians(10), math.radians(30))
+    scene.collection.objects.link(light)
+
+
+def prepare(scene: bpy.types.Scene, engine: str, resolution) -> None:
+    """Engine, resolution, camera and light; Workbench shows colour attributes."""
+    scene.render.engine = engine_id(engine)
+    scene.render.resolution_x, scene.render.resolution_y = int(resolution[0]), int(resolution[1])
+    scene.render.resolution_percentage = 100
+    if scene.world is None:
+        scene.world = bpy.data.worlds.new("FlowMDM World")
+    shading = scene.display.shading
+    shading.light = "STUDIO"
+    shading.color_type = "VERTEX"
+    if scene.render.engine == "CYCLES":
+        scene.cycles.samples = min(scene.cycles.samples, 16)
+        scene.cycles.device = "CPU"
+    elif scene.render.engine == EEVEE:
+        scene.eevee.taa_render_samples = min(scene.eevee.taa_render_samples, 16)
+    ensure_camera(scene, resolution)
+    ensure_light(scene)
+
+
+def _set_file_format(scene: bpy.types.Scene, file_format: str) -> None:
+    settings = scene.render.image_settings
+    if hasattr(settings, "media_type"):  # 5.0: images and videos are separate media types
+        settings.media_type = "VIDEO" if file_format == "FFMPEG" else "IMAGE"
+    settings.file_format = file_format
+
+
+def render_preview(scene: bpy.types.Scene, filepath, engine: str = "WORKBENCH", resolution=(640, 360),
+                   frame: int | None = None) -> Path:
+    """Render one frame (default: the middle of the scene range) to a PNG at ``filepath``."""
+    path = Path(filepath).resolve()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    prepare(scene, engine, resolution)
+    scene.frame_set(frame if frame is not None else (scene.frame_start + scene.frame_end) // 2)
+    _set_file_format(scene, "PNG")
+    scene.render.filepath = str(path)
+    scene.render.use_file_extension = False
+    bpy.ops.render.render(write_still=True, scene=scene.name)
+    return path
+
+
+def ffmpeg_available() -> bool:
+    settings = bpy.types.ImageFormatSettings.bl_rna.properties["file_format"]
+    return bool(getattr(bpy.app.build_options, "codec_ffmpeg", False)) and "FFMPEG" in settings.enum_items.keys()
+
+
+def render_animation(scene: bpy.types.Scene, filepath_mp4, engine: str = "WORKBENCH", resolution=(640, 360),
+                     frame_range: tuple[int, int] | None = None) -> Path:
+    """Render the scene's frame range to an H.264 MP4; without FFmpeg, to numbered PNGs in a folder
+    beside it (with a warning saying so). Returns what was written."""
+    path = Path(filepath_mp4).resolve()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    prepare(scene, engine, resolution)
+    if frame_range is not None:
+        scene.frame_start, scene.frame_end = frame_range
+    if ffmpeg_available():
+        _set_file_format(scene, "FFMPEG")
+        scene.render.ffmpeg.format = "MPEG4"
+        scene.render.ffmpeg.codec = "H264"
+        scene.render.ffmpeg.constant_rate_factor = "MEDIUM"
+        scene.render.filepath = str(path)
+        scene.render.use_file_extension = False
+        output = path
+    else:
+        output = path.with_suffix("")
+        output = output.parent / f"{output.name}_frames"
+        output.mkdir(exist_ok=True)
+        warnings.warn(f"This Blender has no FFmpeg: writing PNG frames to {output} instead of {path.name}",
+                      RuntimeWarning, stacklevel=2)
+        _set_file_format(scene, "PNG")
+        scene.render.filepath = str(output) + os.sep + "####"
+        scene.render.use_file_extension = True
+    bpy.ops.render.render(animation=True, scene=scene.name)
+    return output

@@ -1,0 +1,91 @@
+"""Takes: every generation is a new action, and none is ever lost.
+
+Each run writes "FlowMDM take N · seed S" (N counts per armature) with a fake user so it survives
+being switched away from. An action the user had on the armature is never overwritten: it is kept
+(fake user) and listed as a take too, so the user can switch back to it.
+"""
+from __future__ import annotations
+
+import uuid
+from dataclasses import dataclass
+
+import bpy
+
+from . import action_compat
+
+OWNER = "flowmdm_owner"        # action property: the armature's flowmdm_id
+TAKE_NUMBER = "flowmdm_take"   # action property: N, 0 for an action the user made
+SEED = "flowmdm_seed"
+
+
+@dataclass
+class TakeInfo:
+    action_name: str
+    number: int
+    seed: int | None
+    frame_start: int
+    frame_end: int
+    transitions: list[dict]
+    n_keys: int = 0
+    keyframe_seconds: float = 0.0
+
+
+def armature_id(ob: bpy.types.Object) -> str:
+    """A stable id for the armature, kept in the .blend (names can be edited)."""
+    if "flowmdm_id" not in ob:
+        ob["flowmdm_id"] = uuid.uuid4().hex
+    return ob["flowmdm_id"]
+
+
+def _adopt_user_action(ob: bpy.types.Object) -> None:
+    """Keep the action the user has on the armature as a take, before a new take replaces it."""
+    ad = ob.animation_data
+    action = ad.action if ad is not None else None
+    if action is not None and OWNER not in action:
+        action[OWNER] = armature_id(ob)
+        action[TAKE_NUMBER] = 0
+        action.use_fake_user = True
+
+
+def new_take(ob: bpy.types.Object, seed: int | None) -> tuple[bpy.types.Action, int]:
+    """Create the next take's (empty) action and make it the armature's active action."""
+    _adopt_user_action(ob)
+    number = max([int(a[TAKE_NUMBER]) for a in list_takes(ob)] + [0]) + 1
+    label = f"FlowMDM take {number}" + (f" · seed {seed}" if seed is not None else "")
+    action = bpy.data.actions.new(label)
+    action[OWNER] = armature_id(ob)
+    action[TAKE_NUMBER] = number
+    if seed is not None:
+        action[SEED] = int(seed)
+    action.use_fake_user = True
+    if ob.animation_data is None:
+        ob.animation_data_create()
+    if action_compat.IS_SLOTTED:  # a fresh binding, so the new action gets a slot for this object
+        ob.animation_data.action = None
+    action_compat.assign_action(ob, action)
+    return action, number
+
+
+def list_takes(ob: bpy.types.Object) -> list[bpy.types.Action]:
+    """The armature's takes, the user's own first (number 0), then in generation order."""
+    owner = ob.get("flowmdm_id")
+    if owner is None:
+        return []
+    takes = [a for a in bpy.data.actions if a.get(OWNER) == owner]
+    return sorted(takes, key=lambda a: (int(a[TAKE_NUMBER]), a.name))
+
+
+def active_take(ob: bpy.types.Object) -> bpy.types.Action | None:
+    ad = ob.animation_data
+    return ad.action if ad is not None else None
+
+
+def set_active_take(ob: bpy.types.Object, action: bpy.types.Action) -> None:
+    """Switch the armature to ``action`` (one of ``list_takes``); per-take panel data follows it."""
+    if action.get(OWNER) != ob.get("flowmdm_id"):
+        raise ValueError(f"Action {action.name!r} is not a take of {ob.name!r}: pick one from list_takes().")
+    if ob.animation_data is not None and action_compat.IS_SLOTTED:
+        ob.animation_data.action = None
+    action_compat.assign_action(ob, action)
+    if "flowmdm_transitions" in action:
+        ob["flowmdm_transitions"] = action["flowmdm_transitions"]

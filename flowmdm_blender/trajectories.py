@@ -1,0 +1,201 @@
+"""Jerk-coloured trajectories of the root and both hands, and per-transition jerk numbers.
+
+The trajectories are tube meshes built in numpy with an *active* FLOAT_COLOR point attribute
+"jerk_color": Workbench / Solid mode (shading colour "Attribute") shows a real mesh's active colour
+attribute, while a material with an Attribute node reading the same name gives the colours in EEVEE
+and Cycles. (Geometry-Nodes tubes lose the active attribute and hair curves have no colour
+attributes, so neither shows in Workbench: see the reference notes.)
+"""
+from __future__ import annotations
+
+import json
+
+import bpy
+import numpy as np
+
+from .armature import _np
+from .engine import submodule
+from .jerk_colors import BASE_COLORS, jerk_colors
+
+COLLECTION = "FlowMDM Trajectories"
+MATERIAL = "FlowMDM Jerk"
+ATTRIBUTE = "jerk_color"
+RING = 8
+# (name, joint index in SMPL order, tube radius in metres)
+TRACKS = (("root", 0, 0.014), ("left_hand", 20, 0.010), ("right_hand", 21, 0.010))
+TRANSITION_WINDOW = 30  # frames around each boundary (Babel's transition length, 1 s at 30 fps)
+
+
+def _frames_along(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Normals and binormals [T,3] along a polyline, parallel-transported so the tube does not twist."""
+    tangents = np.gradient(points, axis=0) if len(points) > 1 else np.zeros_like(points)
+    normals, binormals = np.empty_like(points), np.empty_like(points)
+    previous_t, previous_n = np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0])
+    for i, t in enumerate(tangents):
+        length = np.linalg.norm(t)
+        t = t / length if length > 1e-9 else previous_t  # standing still: keep the last direction
+        n = previous_n - np.dot(previous_n, t) * t
+        if np.linalg.norm(n) < 1e-6:  # the old normal is along the tangent: pick any perpendicular
+            n = np.cross(t, [0.0, 1.0, 0.0] if abs(t[1]) < 0.9 else [1.0, 0.0, 0.0])
+        n /= np.linalg.norm(n)
+        normals[i], binormals[i] = n, np.cross(t, n)
+        previous_t, previous_n = t, n
+    return normals, binormals
+
+
+def tube_geometry(points: np.ndarray, radius: float, ring: int = RING) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices [T·ring, 3] (ring i around point i) and quad faces [(T−1)·ring, 4] of a tube."""
+    normals, binormals = _frames_along(points)
+    angles = np.linspace(0.0, 2 * np.pi, ring, endpoint=False)
+    offsets = np.cos(angles)[None, :, None] * normals[:, None] + np.sin(angles)[None, :, None] * binormals[:, None]
+    verts = (points[:, None] + radius * offsets).reshape(-1, 3)
+    i = np.arange(len(points) - 1)[:, None] * ring
+    k = np.arange(ring)[None]
+    k_next = (k + 1) % ring
+    faces = np.stack([i + k, i + k_next, i + ring + k_next, i + ring + k], axis=-1).reshape(-1, 4)
+    return verts, faces
+
+
+def jerk_material() -> bpy.types.Material:
+    """One shared material: Attribute("jerk_color", GEOMETRY) → base colour and emission."""
+    material = bpy.data.materials.get(MATERIAL)
+    if material is not None:
+        return material
+    material = bpy.data.materials.new(MATERIAL)
+    if material.node_tree is None:  # ≤ 4.x: materials start without nodes (use_nodes is deprecated in 5.0)
+        material.use_nodes = True
+    nodes, links = material.node_tree.nodes, material.node_tree.links
+    bsdf = next(n for n in nodes if n.type == "BSDF_PRINCIPLED")
+    attribute = nodes.new("ShaderNodeAttribute")
+    attribute.attribute_type = "GEOMETRY"
+    attribute.attribute_name = ATTRIBUTE
+    attribute.location = (bsdf.location.x - 300, bsdf.location.y)
+    links.new(attribute.outputs["Color"], bsdf.inputs["Base Color"])
+    links.new(attribute.outputs["Color"], bsdf.inputs["Emission Color"])
+    bsdf.inputs["Emission Strength"].default_value = 0.6
+    material.diffuse_color = (0.6, 0.6, 0.6, 1.0)
+    return material
+
+
+def _collection(scene: bpy.types.Scene) -> bpy.types.Collection:
+    collection = bpy.data.collections.get(COLLECTION)
+    if collection is None:
+        collection = bpy.data.collections.new(COLLECTION)
+    if collection.name not in scene.collection.children:
+        scene.collection.children.link(collection)
+    return collection
+
+
+def build_tube(name: str, points: np.ndarray, rgba: np.ndarray, radius: float,
+               collection: bpy.types.Collection) -> bpy.types.Object:
+    verts, faces = tube_geometry(points, radius)
+    mesh = bpy.data.meshes.new(name)
+    mesh.from_pydata(verts.tolist(), [], faces.tolist())
+    colors = mesh.color_attributes.new(ATTRIBUTE, "FLOAT_COLOR", "POINT")
+    colors.data.foreach_set("color", np.repeat(rgba, RING, axis=0).astype(np.float32).ravel())
+    mesh.color_attributes.active_color = colors
+    mesh.color_attributes.render_color_index = mesh.color_attributes.active_color_index
+    mesh.materials.append(jerk_material())
+    mesh.shade_smooth()
+    mesh.update()
+    ob = bpy.data.objects.new(name, mesh)
+    collection.objects.link(ob)
+    ob.hide_select = True  # a guide, not something to grab by accident while animating
+    return ob
+
+
+def remove_trajectories() -> None:
+    """Delete the trajectory objects and their meshes (the collection stays for the user's layout)."""
+    collection = bpy.data.collections.get(COLLECTION)
+    if collection is None:
+        return
+    for ob in list(collection.objects):
+        mesh = ob.data
+        bpy.data.objects.remove(ob)
+        if mesh is not None and mesh.users == 0:
+            bpy.data.meshes.remove(mesh)
+
+
+def trajectory_jerk(joints: np.ndarray) -> np.ndarray:
+    """model_core's per-frame jerk [K, 3] of the traced joints (root, left wrist, right wrist)."""
+    import torch
+    traced = joints[:, [joint for _, joint, _ in TRACKS]]
+    return _np(submodule("metrics").per_joint_jerk(torch.as_tensor(traced)))
+
+
+def build_trajectories(scene: bpy.types.Scene, joints: np.ndarray) -> list[bpy.types.Object]:
+    """Replace the trajectories with new ones for ``joints`` [K, ≥22, 3] (Z-up world, one per scene frame)."""
+    remove_trajectories()
+    joints = _np(joints)
+    if len(joints) < 2:
+        return []
+    jerk = trajectory_jerk(joints)
+    collection = _collection(scene)
+    return [build_tube(f"FlowMDM {name} trajectory", joints[:, joint], jerk_colors(jerk[:, k], BASE_COLORS[name]),
+                       radius, collection)
+            for k, (name, joint, radius) in enumerate(TRACKS)]
+
+
+def sample_armature_joints(scene: bpy.types.Scene, ob: bpy.types.Object, frame_start: int,
+                           frame_end: int) -> np.ndarray:
+    """World positions [K, J, 3] of the armature's bone heads at every frame (what the viewport shows)."""
+    names = list(ob["flowmdm_joint_names"])
+    current = scene.frame_current
+    joints = []
+    for frame in range(frame_start, frame_end + 1):
+        scene.frame_set(frame)
+        mw = np.array(ob.matrix_world)
+        heads = np.array([tuple(ob.pose.bones[n].head) for n in names])
+        joints.append(heads @ mw[:3, :3].T + mw[:3, 3])
+    scene.frame_set(current)
+    return np.asarray(joints)
+
+
+def refresh_trajectories(source, scene: bpy.types.Scene | None = None) -> list[bpy.types.Object]:
+    """Rebuild the trajectories from an armature (its active take, evaluated per frame) or from
+    joints [K, J, 3] at scene frames."""
+    scene = scene or bpy.context.scene
+    if isinstance(source, bpy.types.Object):
+        ad = source.animation_data
+        if ad is None or ad.action is None:
+            remove_trajectories()
+            return []
+        start, end = (int(round(f)) for f in ad.action.frame_range)
+        source = sample_armature_joints(scene, source, start, end)
+    return build_trajectories(scene, source)
+
+
+def transition_metrics(motion, window: int = TRANSITION_WINDOW, frame_start: int | None = None,
+                       target_fps: float | None = None) -> list[dict]:
+    """Peak Jerk and Area Under the Jerk in a ``window``-frame window around each segment boundary
+    (FlowMDM §6.2: window [m − L//2, m + L − L//2), clipped to the motion), at the model's fps."""
+    import torch
+    metrics = submodule("metrics")
+    joints = torch.as_tensor(_np(motion.joints)[:, :22])
+    reference = metrics.JERK_REFERENCE["humanml" if motion.dataset == "humanml" else "babel"]
+    results = []
+    for i, boundary in enumerate(int(b) for b in motion.boundaries):
+        start, end = max(0, boundary - window // 2), min(len(joints), boundary + window - window // 2)
+        if end - start < 4:  # third differences need four frames
+            continue
+        curve = metrics.jerk_curve(joints[None, start:end])
+        entry = {"index": i, "frame": boundary, "from": motion.texts[i], "to": motion.texts[i + 1],
+                 "peak_jerk": float(metrics.peak_jerk(curve)),
+                 "auj": float(metrics.area_under_jerk(curve, reference))}
+        if frame_start is not None and target_fps is not None:
+            entry["scene_frame"] = frame_start + int(round(boundary * target_fps / float(motion.fps)))
+        results.append(entry)
+    return results
+
+
+def store_transition_metrics(ob: bpy.types.Object, results: list[dict],
+                             action: bpy.types.Action | None = None) -> None:
+    """Keep the numbers on the armature (and its take) as a JSON string for the panel."""
+    text = json.dumps(results)
+    ob["flowmdm_transitions"] = text
+    if action is not None:
+        action["flowmdm_transitions"] = text
+
+
+def read_transition_metrics(ob: bpy.types.Object) -> list[dict]:
+    return json.loads(ob.get("flowmdm_transitions", "[]"))

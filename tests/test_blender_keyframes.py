@@ -1,0 +1,171 @@
+"""Keyframes, markers, jerk channel and takes written from a Motion onto the SMPL armature."""
+import bpy
+import numpy as np
+import pytest
+import torch
+
+from flowmdm_blender import action_compat, apply, keyframes, takes
+from model_core import metrics, rotations, skeleton as sk
+from model_core.compose import Motion
+
+pytestmark = pytest.mark.blender
+
+RX90 = torch.tensor([np.pi / 2, 0.0, 0.0], dtype=torch.float64)
+
+
+def synthetic_motion(frames=90, seed=0, fps=30.0, lengths=None, spin=True) -> Motion:
+    """Smooth random SMPL rotations (sums of sines) whose pelvis turns a full circle about the world
+    up axis, so the quaternions cross w = 0 (a sign flip unless kept continuous)."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(frames)[:, None, None] / fps
+    freq, phase = rng.uniform(0.3, 1.5, (1, 22, 3)), rng.uniform(0, 2 * np.pi, (1, 22, 3))
+    aa = 0.5 * np.sin(2 * np.pi * freq * t + phase)
+    local = rotations.axis_angle_to_matrix(torch.from_numpy(aa))
+    yaw = np.linspace(0.0, 2 * np.pi if spin else 0.3, frames)
+    turn = rotations.axis_angle_to_matrix(torch.from_numpy(np.stack([0 * yaw, 0 * yaw, yaw], -1)))
+    local[:, 0] = turn @ rotations.axis_angle_to_matrix(RX90) @ local[:, 0]  # Z-up, as Babel
+    translation = torch.from_numpy(np.stack([np.linspace(0, 2, frames), 0.3 * np.sin(t[:, 0, 0]),
+                                             0.05 * np.cos(3 * t[:, 0, 0])], -1))
+    joints = sk.forward_kinematics(sk.default_skeleton(), local, translation)
+    lengths = lengths or [frames // 3, frames // 3, frames - 2 * (frames // 3)]
+    texts = [f"segment {i}" for i in range(len(lengths))]
+    return Motion(features=np.zeros((frames, 135), np.float32), joints=joints.numpy().astype(np.float32),
+                  rotations=local.numpy().astype(np.float32), translation=translation.numpy().astype(np.float32),
+                  fps=fps, lengths=lengths, texts=texts, boundaries=list(np.cumsum(lengths)[:-1]), dataset="babel")
+
+
+@pytest.fixture(autouse=True)
+def scene():
+    bpy.ops.wm.read_homefile(use_empty=True)
+    scene = bpy.context.scene
+    scene.render.fps, scene.render.fps_base = 30, 1.0
+    yield scene
+
+
+def world_heads(scene, ob, frame):
+    scene.frame_set(frame)
+    mw = np.array(ob.matrix_world)
+    heads = np.array([tuple(ob.pose.bones[n].head) for n in sk.SMPL_JOINT_NAMES])
+    return heads @ mw[:3, :3].T + mw[:3, 3]
+
+
+def fk(motion):
+    return sk.forward_kinematics(sk.default_skeleton(), torch.from_numpy(motion.rotations).double(),
+                                 torch.from_numpy(motion.translation).double(), include_hands=True).numpy()
+
+
+def test_every_frame_of_every_bone_is_keyed(scene):
+    motion = synthetic_motion(frames=60)
+    info = apply.apply_motion(scene, motion, seed=3, frame_start=10, show_trajectories=False)
+    ob = scene.objects["FlowMDM SMPL"]
+    action = ob.animation_data.action
+    expected_frames = np.arange(10, 70)
+    assert (info.frame_start, info.frame_end) == (10, 69)
+    assert (scene.frame_start, scene.frame_end) == (10, 69)
+    for name in sk.SMPL_JOINT_NAMES:
+        for c in range(4):
+            fcurve = action_compat.find_fcurve(action, f'pose.bones["{name}"].rotation_quaternion', c, ob)
+            frames, _ = action_compat.read_keys(fcurve)
+            np.testing.assert_array_equal(frames, expected_frames)
+            assert all(k.interpolation == "LINEAR" for k in fcurve.keyframe_points)
+    for c in range(3):
+        frames, _ = action_compat.read_keys(action_compat.find_fcurve(action, 'pose.bones["pelvis"].location', c, ob))
+        np.testing.assert_array_equal(frames, expected_frames)
+    assert info.n_keys == 60 * (24 * 4 + 3)
+
+
+def test_evaluated_pose_matches_forward_kinematics(scene):
+    motion = synthetic_motion(frames=45, seed=1)
+    apply.apply_motion(scene, motion, seed=0, frame_start=1, show_trajectories=False)
+    ob = scene.objects["FlowMDM SMPL"]
+    expected = fk(motion)
+    for t in (0, 7, 22, 44):
+        np.testing.assert_allclose(world_heads(scene, ob, 1 + t), expected[t], atol=1e-4)
+
+
+def test_quaternion_keys_are_sign_continuous(scene):
+    motion = synthetic_motion(frames=120, seed=2)
+    apply.apply_motion(scene, motion, seed=0, show_trajectories=False)
+    ob = scene.objects["FlowMDM SMPL"]
+    action = ob.animation_data.action
+    raw = rotations.matrix_to_quaternion(torch.from_numpy(motion.rotations[:, 0]).double()).numpy()
+    assert (np.sum(raw[1:] * raw[:-1], -1) < 0).any(), "the test motion should cross w = 0"
+    for name in sk.SMPL_JOINT_NAMES[:22]:
+        q = np.stack([action_compat.read_keys(action_compat.find_fcurve(
+            action, f'pose.bones["{name}"].rotation_quaternion', c, ob))[1] for c in range(4)], -1)
+        assert (np.sum(q[1:] * q[:-1], -1) >= 0).all(), name
+
+
+def test_model_fps_is_resampled_to_scene_fps(scene):
+    scene.render.fps = 24
+    motion = synthetic_motion(frames=61, seed=4)  # 2 s at 30 fps
+    info = apply.apply_motion(scene, motion, seed=0, frame_start=1, show_trajectories=False)
+    assert info.frame_end - info.frame_start + 1 == 49  # 2 s at 24 fps, both ends included
+    ob = scene.objects["FlowMDM SMPL"]
+    expected = fk(motion)
+    for k in (0, 4, 20, 48):  # scene frame k is model frame k·30/24, a whole frame for these k
+        np.testing.assert_allclose(world_heads(scene, ob, 1 + k), expected[k * 30 // 24], atol=1e-4)
+    # Between model frames the pose is interpolated: close to the neighbours, not equal to either.
+    middle = world_heads(scene, ob, 1 + 2)  # model frame 2.5
+    assert np.abs(middle - expected[2]).max() > 1e-4
+    assert np.abs(middle - 0.5 * (expected[2] + expected[3])).max() < 0.02
+
+
+def test_boundary_markers_replace_only_our_own(scene):
+    user_marker = scene.timeline_markers.new("user's marker", frame=5)
+    motion = synthetic_motion(frames=90, lengths=[30, 25, 35])
+    apply.apply_motion(scene, motion, seed=0, frame_start=1, show_trajectories=False)
+    apply.apply_motion(scene, motion, seed=1, frame_start=1, show_trajectories=False)
+    ours = sorted((m.frame, m.name) for m in scene.timeline_markers if m != user_marker)
+    assert ours == [(1, "segment 0"), (31, "segment 1"), (56, "segment 2")]
+    assert "user's marker" in scene.timeline_markers
+
+
+def test_jerk_channel_is_keyed_per_frame(scene):
+    motion = synthetic_motion(frames=60, seed=5)
+    apply.apply_motion(scene, motion, seed=0, frame_start=1, show_trajectories=False)
+    ob = scene.objects["FlowMDM SMPL"]
+    frames, values = action_compat.read_keys(action_compat.find_fcurve(ob.animation_data.action, '["flowmdm_jerk"]', 0, ob))
+    np.testing.assert_array_equal(frames, np.arange(1, 61))
+    expected = metrics.per_joint_jerk(torch.from_numpy(motion.joints).double()).numpy().max(1)
+    np.testing.assert_allclose(values, expected, rtol=1e-5, atol=1e-7)
+    scene.frame_set(20)
+    assert ob["flowmdm_jerk"] == pytest.approx(expected[19], rel=1e-5, abs=1e-7)
+
+
+def test_takes_are_kept_and_switchable(scene):
+    first, second = synthetic_motion(frames=40, seed=6), synthetic_motion(frames=50, seed=7)
+    info1 = apply.apply_motion(scene, first, seed=6, frame_start=1, show_trajectories=False)
+    info2 = apply.apply_motion(scene, second, seed=7, frame_start=1, show_trajectories=False)
+    ob = scene.objects["FlowMDM SMPL"]
+    assert [a.name for a in takes.list_takes(ob)] == ["FlowMDM take 1 · seed 6", "FlowMDM take 2 · seed 7"]
+    assert (info1.number, info2.number) == (1, 2)
+    assert all(a.use_fake_user for a in takes.list_takes(ob))
+    np.testing.assert_allclose(world_heads(scene, ob, 10), fk(second)[9], atol=1e-4)
+    takes.set_active_take(ob, bpy.data.actions[info1.action_name])
+    np.testing.assert_allclose(world_heads(scene, ob, 10), fk(first)[9], atol=1e-4)
+    takes.set_active_take(ob, bpy.data.actions[info2.action_name])
+    np.testing.assert_allclose(world_heads(scene, ob, 10), fk(second)[9], atol=1e-4)
+
+
+def test_a_users_own_action_is_kept_as_a_take(scene):
+    apply.apply_motion(scene, synthetic_motion(frames=30), seed=0, frame_start=1, show_trajectories=False)
+    ob = scene.objects["FlowMDM SMPL"]
+    user_action = bpy.data.actions.new("my hand-made walk")
+    ob.animation_data.action = None
+    action_compat.assign_action(ob, user_action)
+    ob.pose.bones["head"].rotation_quaternion = (0.8, 0.6, 0.0, 0.0)
+    ob.pose.bones["head"].keyframe_insert("rotation_quaternion", frame=3)
+    apply.apply_motion(scene, synthetic_motion(frames=30, seed=1), seed=1, frame_start=1, show_trajectories=False)
+    names = [a.name for a in takes.list_takes(ob)]
+    assert names == ["my hand-made walk", "FlowMDM take 1 · seed 0", "FlowMDM take 2 · seed 1"]
+    assert user_action.use_fake_user
+    takes.set_active_take(ob, user_action)
+    scene.frame_set(3)
+    assert tuple(ob.pose.bones["head"].rotation_quaternion) == pytest.approx((0.8, 0.6, 0.0, 0.0), abs=1e-6)
+
+
+def test_switching_to_a_foreign_action_is_refused(scene):
+    apply.apply_motion(scene, synthetic_motion(frames=20), seed=0, show_trajectories=False)
+    with pytest.raises(ValueError, match="not a take"):
+        takes.set_active_take(scene.objects["FlowMDM SMPL"], bpy.data.actions.new("unrelated"))
