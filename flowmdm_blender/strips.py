@@ -37,14 +37,6 @@ class StripIssue:
     message: str
 
 
-# Trained ranges of the known checkpoint kinds, used for validation before a model is loaded.
-DEFAULT_RANGES = {
-    "babel": TrainedRange(fps=30.0, min_frames=30, max_frames=250),
-    "humanml": TrainedRange(fps=20.0, min_frames=40, max_frames=196),
-    "procedural": TrainedRange(fps=30.0, min_frames=30, max_frames=150),
-}
-
-
 def to_model_frames(scene_frames: int, scene_fps: float, model_fps: float) -> int:
     """Scene frames → model frames (at least 1), rounding to the nearest frame."""
     return max(1, round(scene_frames * model_fps / scene_fps))

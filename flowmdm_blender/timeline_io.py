@@ -1,21 +1,15 @@
-"""Timeline JSON and timeline markers ↔ strips, without bpy.
+"""Timeline JSON files and timeline markers ↔ strips in scene frames.
 
-The file format is FlowMDM's own `{"text": [...], "lengths": [...]}` with lengths in model frames,
-so files round-trip with the official `runners/generate.py`. We add `"start"` (first frame of each
-segment, in the same model frames as `lengths`) and `"fps"` (the frame rate of those numbers);
-official tools ignore both. This module does not import the engine, so timelines can be edited in
-Blender before torch is installed.
+Files use FlowMDM's `{"text": [...], "lengths": [...]}` with lengths in model frames, plus the
+optional `"start"` (in the same model frames) and `"fps"` keys; `model_core.timeline` parses and
+writes them, this module converts between model frames and the scene's frames.
 """
 from __future__ import annotations
 
-import json
-import os
-
+from .engine import submodule
 from .strips import Strip, to_model_frames, to_scene_frames
 
-
-class TimelineFormatError(ValueError):
-    pass
+TimelineFormatError = submodule("timeline").TimelineError
 
 
 def read_timeline_file(path: str, scene_fps: float, default_model_fps: float, scene_start: int = 1) -> list[Strip]:
@@ -24,44 +18,21 @@ def read_timeline_file(path: str, scene_fps: float, default_model_fps: float, sc
     Without `"start"`, the segments are laid end to end from `scene_start`; without `"fps"`, the
     lengths are taken to be at `default_model_fps` (the selected model's rate).
     """
-    try:
-        with open(path, encoding="utf-8") as handle:
-            data = json.load(handle)
-    except FileNotFoundError:
-        raise TimelineFormatError(f"Timeline file not found: {path}") from None
-    except json.JSONDecodeError as error:
-        raise TimelineFormatError(f"{path} is not valid JSON ({error}).") from None
-    return strips_from_dict(data, scene_fps, default_model_fps, scene_start, source=os.path.basename(path))
+    return _strips(submodule("timeline").load_timeline(path), scene_fps, default_model_fps, scene_start)
 
 
-def strips_from_dict(data, scene_fps: float, default_model_fps: float, scene_start: int = 1, source: str = "timeline") -> list[Strip]:
-    if not isinstance(data, dict) or "text" not in data or "lengths" not in data:
-        raise TimelineFormatError(f'{source}: expected an object {{"text": [...], "lengths": [...]}} (FlowMDM format).')
-    texts, lengths = data["text"], data["lengths"]
-    if not isinstance(texts, list) or not isinstance(lengths, list) or len(texts) != len(lengths):
-        raise TimelineFormatError(f'{source}: "text" and "lengths" must be lists of the same length '
-                                  f'(got {len(texts) if isinstance(texts, list) else "?"} and '
-                                  f'{len(lengths) if isinstance(lengths, list) else "?"}).')
-    for i, (text, length) in enumerate(zip(texts, lengths)):
-        if not isinstance(text, str) or not text.strip():
-            raise TimelineFormatError(f"{source}: segment {i + 1} has no text (got {text!r}).")
-        if isinstance(length, bool) or not isinstance(length, (int, float)) or length <= 0 or length != int(length):
-            raise TimelineFormatError(f"{source}: segment {i + 1} length must be a positive whole number of frames (got {length!r}).")
-    fps = float(data.get("fps", default_model_fps))
-    if fps <= 0:
-        raise TimelineFormatError(f'{source}: "fps" must be positive (got {fps}).')
-    starts = data.get("start")
-    if starts is not None and (not isinstance(starts, list) or len(starts) != len(texts)):
-        raise TimelineFormatError(f'{source}: "start" must list one frame per segment ({len(texts)}).')
+def strips_from_dict(data, scene_fps: float, default_model_fps: float, scene_start: int = 1,
+                     source: str = "timeline") -> list[Strip]:
+    return _strips(submodule("timeline").parse_timeline(data, source), scene_fps, default_model_fps, scene_start)
 
+
+def _strips(timeline, scene_fps: float, default_model_fps: float, scene_start: int) -> list[Strip]:
+    fps = float(timeline.fps or default_model_fps)
     strips = []
     frame = scene_start
-    for i, (text, length) in enumerate(zip(texts, lengths)):
-        duration = to_scene_frames(int(length), scene_fps, fps)
-        if starts is not None:
-            start = scene_start + round(float(starts[i]) * scene_fps / fps)
-        else:
-            start = frame
+    for i, (text, length) in enumerate(timeline.segments):
+        duration = to_scene_frames(length, scene_fps, fps)
+        start = scene_start + round(timeline.starts[i] * scene_fps / fps) if timeline.starts is not None else frame
         strips.append(Strip(text=text.strip(), start=start, duration=duration))
         frame = start + duration
     return strips
@@ -82,9 +53,8 @@ def timeline_dict(strips: list[Strip], scene_fps: float, model_fps: float, scene
 def write_timeline_file(path: str, strips: list[Strip], scene_fps: float, model_fps: float) -> None:
     if not strips:
         raise TimelineFormatError("Nothing to export: the strip list is empty.")
-    with open(path, "w", encoding="utf-8") as handle:
-        json.dump(timeline_dict(strips, scene_fps, model_fps), handle, indent=2)
-        handle.write("\n")
+    data = timeline_dict(strips, scene_fps, model_fps)
+    submodule("timeline").write_timeline(path, list(zip(data["text"], data["lengths"])), data["start"], data["fps"])
 
 
 def strips_from_markers(markers: list[tuple[str, int]], scene_end: int, default_duration: int) -> list[Strip]:

@@ -33,12 +33,10 @@ def test_export_is_in_time_order():
 
 
 @pytest.mark.parametrize("data, message", [
-    ([1, 2], "expected an object"),
-    ({"text": ["a"], "lengths": [1, 2]}, "same length"),
-    ({"text": [""], "lengths": [10]}, "segment 1 has no text"),
-    ({"text": ["a"], "lengths": [0]}, "positive whole number"),
+    ([1, 2], "expected a JSON object"),
+    ({"text": ["a"], "lengths": [1, 2]}, "'text' has 1 entries but 'lengths' has 2"),
+    ({"text": [""], "lengths": [10]}, "segment 1 needs a non-empty text"),
     ({"text": ["a"], "lengths": [2.5]}, "positive whole number"),
-    ({"text": ["a"], "lengths": [10], "start": [0, 3]}, "one frame per segment"),
 ])
 def test_bad_files_get_clear_errors(data, message):
     with pytest.raises(TimelineFormatError, match=message):
@@ -46,7 +44,7 @@ def test_bad_files_get_clear_errors(data, message):
 
 
 def test_missing_and_broken_files(tmp_path):
-    with pytest.raises(TimelineFormatError, match="not found"):
+    with pytest.raises(TimelineFormatError, match="timeline file not found"):
         read_timeline_file(str(tmp_path / "nope.json"), 30, 30)
     broken = tmp_path / "broken.json"
     broken.write_text("{text")

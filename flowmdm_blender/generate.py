@@ -1,0 +1,138 @@
+"""One generation, in three parts that run in different places.
+
+`snapshot_request` reads the scene and preferences into plain values on the main thread;
+`run_request` runs the engine on those values (on the worker thread, never touching bpy);
+`apply_result` writes the motion into the scene on the main thread as a new take.
+`generate_blocking` chains them for background mode, tests and the batch command.
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+from . import jobs, model_cache
+from .engine import model_core, submodule
+from .strips import Strip, TrainedRange, has_errors, model_segments, validate
+
+# preference enum → the dataset whose trained range applies before a model is loaded
+CHOICE_DATASET = {'DEMO': "procedural", 'BABEL': "babel", 'HUMANML': "humanml", 'CUSTOM': "babel"}
+
+
+@dataclass
+class Settings:
+    """What the preferences decide, as plain values (batch mode fills it from the command line)."""
+    checkpoint: str
+    clip_path: str | None = None
+    device: str = "auto"  # auto, cpu, cuda, cuda:N, mps
+    steps: int = 50
+    guidance: float | None = None  # None: the model's default
+    bpe_fraction: float | None = None
+    dataset_hint: str = "procedural"
+    smpl_model_path: str | None = None  # the user's SMPL/SMPL-H file: exact rest joints and a body mesh
+
+
+@dataclass
+class GenerationRequest:
+    strips: list[Strip]
+    scene_fps: float
+    seed: int
+    settings: Settings
+    scene_name: str = ""
+
+
+def bundled_checkpoint() -> str:
+    """The demo model shipped inside model_core (the default when nothing else is chosen)."""
+    return str(Path(model_core.__file__).resolve().parent / "data" / "demo_model.pt")
+
+
+def settings_from_preferences(prefs) -> Settings:
+    """Settings from the add-on preferences, or the bundled defaults when `prefs` is None."""
+    if prefs is None:
+        return Settings(checkpoint=bundled_checkpoint())
+    paths = {'DEMO': bundled_checkpoint(), 'BABEL': prefs.babel_checkpoint,
+             'HUMANML': prefs.humanml_checkpoint, 'CUSTOM': prefs.custom_checkpoint}
+    device = {'AUTO': "auto", 'CPU': "cpu", 'MPS': "mps", 'CUDA': f"cuda:{prefs.cuda_index}"}[prefs.device]
+    return Settings(
+        checkpoint=_absolute(paths[prefs.checkpoint_choice]),
+        clip_path=_absolute(prefs.clip_path) if prefs.checkpoint_choice != 'DEMO' and prefs.clip_path else None,
+        device=device,
+        steps=prefs.default_steps,
+        guidance=prefs.default_guidance if prefs.override_guidance else None,
+        bpe_fraction=prefs.default_bpe_fraction if prefs.override_bpe else None,
+        dataset_hint=CHOICE_DATASET[prefs.checkpoint_choice],
+        smpl_model_path=_absolute(prefs.smpl_model_path) if prefs.smpl_model_path else None,
+    )
+
+
+def _absolute(path: str) -> str:
+    """Blender's `//relative` paths → absolute (bpy.path knows the .blend's folder)."""
+    if path.startswith("//"):
+        import bpy
+        return bpy.path.abspath(path)
+    return os.path.expanduser(path)
+
+
+def trained_range(settings: Settings) -> TrainedRange:
+    """The loaded model's trained range if it is this checkpoint's, else the dataset's defaults."""
+    model = model_cache.loaded_model()
+    config = getattr(model, "config", None)
+    if config is None:
+        defaults = submodule("config").DATASET_DEFAULTS[settings.dataset_hint]
+        return TrainedRange(defaults["fps"], defaults["min_segment_frames"], defaults["max_segment_frames"])
+    return TrainedRange(config.fps, config.min_segment_frames, config.max_segment_frames, config.max_total_frames)
+
+
+def snapshot_request(scene, settings: Settings) -> GenerationRequest:
+    """Plain values for the worker; raises ValueError when the strips cannot be generated."""
+    from .properties import read_strips, scene_fps
+
+    strips = read_strips(scene)
+    issues = validate(strips, scene_fps(scene), trained_range(settings))
+    if has_errors(issues):
+        raise ValueError("; ".join(issue.message for issue in issues if issue.level == "ERROR"))
+    return GenerationRequest(strips=strips, scene_fps=scene_fps(scene), seed=scene.flowmdm.seed,
+                             settings=settings, scene_name=scene.name)
+
+
+@dataclass
+class Result:
+    motion: object
+    frame_start: int
+    model_fps: float
+    segments: list = field(default_factory=list)
+
+
+def run_request(request: GenerationRequest, progress: Callable[[int, int], None] | None = None, cancel=None) -> Result:
+    """Load (or reuse) the model and compose the strips. Runs off the main thread: no bpy here."""
+    settings = request.settings
+    device = model_cache.resolve_device(settings.device)
+    model = model_cache.get_model(settings.checkpoint, settings.clip_path, device)
+    segments, frame_start = model_segments(request.strips, request.scene_fps, model.config.fps)
+    motion = submodule("compose").compose(
+        model, segments, steps=settings.steps, guidance=settings.guidance, bpe_fraction=settings.bpe_fraction,
+        seed=request.seed, device=device, progress=progress, cancel=cancel)
+    return Result(motion=motion, frame_start=frame_start, model_fps=model.config.fps, segments=segments)
+
+
+def apply_result(scene, request: GenerationRequest, result: Result):
+    """Write the motion into `scene` as a new take (main thread); returns apply's TakeInfo."""
+    from .apply import apply_motion
+
+    info = apply_motion(scene, result.motion, seed=request.seed, frame_start=result.frame_start,
+                        smpl_model_path=request.settings.smpl_model_path)
+    if scene.flowmdm.new_seed_each_take:
+        scene.flowmdm.seed = request.seed + 1
+    return info
+
+
+def cancelled_error() -> type[BaseException]:
+    return submodule("compose").Cancelled
+
+
+def generate_blocking(scene, settings: Settings, on_progress: Callable[[jobs.Progress], None] | None = None):
+    """Snapshot, compose and apply on this thread (background mode, tests, batch)."""
+    request = snapshot_request(scene, settings)
+    result = jobs.run_blocking(lambda progress, cancel: run_request(request, progress, cancel), on_progress)
+    return apply_result(scene, request, result)

@@ -1,0 +1,93 @@
+"""Add-on preferences: which model, where its files are, the device, and the sampling defaults."""
+from __future__ import annotations
+
+import bpy
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
+
+from . import deps, model_cache
+
+# The extension's root package (`bl_ext.<repo>.flowmdm`): Blender keys preferences by it.
+ADDON_PACKAGE = __package__.rpartition(".")[0]
+
+CHECKPOINT_CHOICES = (
+    ('DEMO', "Bundled Demo", "The small model shipped with the extension (procedural actions, offline)"),
+    ('BABEL', "Official Babel", "FlowMDM trained on Babel (30 fps); needs the CLIP weights file"),
+    ('HUMANML', "Official HumanML3D", "FlowMDM trained on HumanML3D (20 fps); needs the CLIP weights file"),
+    ('CUSTOM', "Custom File", "Any FlowMDM checkpoint: official model*.pt with args.json, or this project's format"),
+)
+DEVICE_CHOICES = (
+    ('AUTO', "Auto", "CUDA if available, then Apple MPS, then CPU"),
+    ('CPU', "CPU", ""),
+    ('CUDA', "CUDA", "An NVIDIA GPU (pick its index)"),
+    ('MPS', "Apple MPS", "Apple Silicon GPU"),
+)
+
+
+class FLOWMDM_AP_preferences(bpy.types.AddonPreferences):
+    bl_idname = ADDON_PACKAGE
+
+    checkpoint_choice: EnumProperty(name="Model", items=CHECKPOINT_CHOICES, default='DEMO')
+    babel_checkpoint: StringProperty(name="Babel Checkpoint", subtype='FILE_PATH',
+                                     description="results/babel/FlowMDM/model001300000.pt (args.json beside it)")
+    humanml_checkpoint: StringProperty(name="HumanML3D Checkpoint", subtype='FILE_PATH',
+                                       description="results/humanml/FlowMDM/model000500000.pt (args.json beside it)")
+    custom_checkpoint: StringProperty(name="Custom Checkpoint", subtype='FILE_PATH')
+    clip_path: StringProperty(name="CLIP Weights", subtype='FILE_PATH',
+                              description="OpenAI ViT-B-32.pt or open_clip's ViT-B-32 weights (official models only)")
+    smpl_model_path: StringProperty(name="SMPL Model (optional)", subtype='FILE_PATH',
+                                    description="SMPL / SMPL-H .pkl or .npz: exact rest joints and a skinned body mesh")
+    device: EnumProperty(name="Device", items=DEVICE_CHOICES, default='AUTO')
+    cuda_index: IntProperty(name="GPU", description="CUDA device index", default=0, min=0)
+    default_steps: IntProperty(name="Steps", description="Denoising steps (1000 = the paper; 50 is fast)", default=50, min=1, max=1000)
+    override_guidance: BoolProperty(name="Override Guidance", description="Off: the model's own default", default=False)
+    default_guidance: FloatProperty(name="Guidance", default=1.5, min=0.0, max=20.0)
+    override_bpe: BoolProperty(name="Override BPE Fraction", description="Off: the model's own default", default=False)
+    default_bpe_fraction: FloatProperty(name="BPE Fraction", subtype='FACTOR', default=0.125, min=0.0, max=1.0,
+                                        description="Share of the denoising chain that uses absolute positional encoding")
+    default_seed: IntProperty(name="Seed", description="Seed of a new scene's first take", default=42, min=0)
+
+    def draw(self, context):
+        layout = self.layout
+        col = layout.column()
+        col.prop(self, "checkpoint_choice")
+        path_prop = {'BABEL': "babel_checkpoint", 'HUMANML': "humanml_checkpoint", 'CUSTOM': "custom_checkpoint"}
+        if self.checkpoint_choice in path_prop:
+            col.prop(self, path_prop[self.checkpoint_choice])
+            col.prop(self, "clip_path")
+        col.prop(self, "smpl_model_path")
+        row = col.row(align=True)
+        row.prop(self, "device")
+        if self.device == 'CUDA':
+            row.prop(self, "cuda_index")
+
+        box = layout.box()
+        box.label(text="Defaults")
+        box.prop(self, "default_steps")
+        for toggle, value in (("override_guidance", "default_guidance"), ("override_bpe", "default_bpe_fraction")):
+            row = box.row(align=True)
+            row.prop(self, toggle, text="")
+            sub = row.row()
+            sub.enabled = getattr(self, toggle)
+            sub.prop(self, value)
+        box.prop(self, "default_seed")
+
+        box = layout.box()
+        box.label(text=deps.status_line(), icon='CHECKMARK' if not deps.missing_modules() else 'ERROR')
+        row = box.row()
+        row.enabled = bool(deps.missing_modules()) and bpy.app.online_access
+        row.operator("flowmdm.install_dependencies", icon='IMPORT')
+        if not bpy.app.online_access:
+            box.label(text="Installing needs Preferences ▸ System ▸ Network ▸ Allow Online Access", icon='INFO')
+        row = box.row()
+        row.enabled = model_cache.is_loaded()
+        row.operator("flowmdm.free_model", icon='TRASH')
+
+
+CLASSES = (FLOWMDM_AP_preferences,)
+
+
+def get(context=None):
+    """These preferences, or None when the package runs outside an installed extension."""
+    context = context or bpy.context
+    addon = context.preferences.addons.get(ADDON_PACKAGE)
+    return addon.preferences if addon else None

@@ -1,0 +1,76 @@
+"""Blender properties: the scene's strip list and settings, and the window manager's job state.
+
+The strip list on the Scene is the source of truth (saved in the .blend, editable headless); the job
+state lives on the WindowManager because progress must not be saved in files or undone.
+"""
+from __future__ import annotations
+
+import bpy
+from bpy.props import (BoolProperty, CollectionProperty, FloatProperty, IntProperty, PointerProperty,
+                       StringProperty)
+
+from .strips import Strip
+
+
+class FLOWMDM_PG_strip(bpy.types.PropertyGroup):
+    text: StringProperty(name="Text", description="What the character does during this strip", default="walk forward")
+    start: IntProperty(name="Start", description="First scene frame of the strip", default=1)
+    duration: IntProperty(name="Duration", description="Length in scene frames", default=90, min=1)
+
+
+class FLOWMDM_PG_scene(bpy.types.PropertyGroup):
+    seed: IntProperty(name="Seed", description="Random seed of the next take", default=42, min=0)
+    new_seed_each_take: BoolProperty(name="New Seed Each Take", description="Add one to the seed after every take", default=False)
+    show_overlay: BoolProperty(name="Show Strips on Timeline", description="Draw the strips as labelled bars over the Timeline", default=True)
+    timeline_path: StringProperty(name="Timeline File", subtype='FILE_PATH', default="")
+
+
+class FLOWMDM_PG_job(bpy.types.PropertyGroup):
+    running: BoolProperty(default=False)
+    progress: FloatProperty(name="Progress", subtype='FACTOR', min=0.0, max=1.0, default=0.0)
+    step: IntProperty(default=0)
+    total: IntProperty(default=0)
+    seconds_left: FloatProperty(default=-1.0)
+    status: StringProperty(default="")
+    error: StringProperty(default="")
+
+
+CLASSES = (FLOWMDM_PG_strip, FLOWMDM_PG_scene, FLOWMDM_PG_job)
+
+
+def register() -> None:
+    for cls in CLASSES:
+        bpy.utils.register_class(cls)
+    bpy.types.Scene.flowmdm_strips = CollectionProperty(type=FLOWMDM_PG_strip)
+    bpy.types.Scene.flowmdm_strip_index = IntProperty(name="Active Strip", default=0)
+    bpy.types.Scene.flowmdm = PointerProperty(type=FLOWMDM_PG_scene)
+    bpy.types.WindowManager.flowmdm_job = PointerProperty(type=FLOWMDM_PG_job)
+
+
+def unregister() -> None:
+    del bpy.types.WindowManager.flowmdm_job
+    del bpy.types.Scene.flowmdm
+    del bpy.types.Scene.flowmdm_strip_index
+    del bpy.types.Scene.flowmdm_strips
+    for cls in reversed(CLASSES):
+        bpy.utils.unregister_class(cls)
+
+
+def scene_fps(scene) -> float:
+    return scene.render.fps / scene.render.fps_base
+
+
+def read_strips(scene) -> list[Strip]:
+    """The scene's strips as plain dataclasses, in list order."""
+    return [Strip(text=item.text, start=item.start, duration=item.duration) for item in scene.flowmdm_strips]
+
+
+def write_strips(scene, strips: list[Strip], active: int | None = None) -> None:
+    """Replace the scene's strip list (the list order is kept)."""
+    items = scene.flowmdm_strips
+    items.clear()
+    for strip in strips:
+        item = items.add()
+        item.text, item.start, item.duration = strip.text, strip.start, strip.duration
+    if active is not None:
+        scene.flowmdm_strip_index = max(0, min(active, len(strips) - 1))

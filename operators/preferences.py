@@ -1,0 +1,69 @@
+"""Preferences actions: install the Python dependencies, free the loaded model."""
+import bpy
+
+from ..flowmdm_blender import deps, jobs, model_cache
+
+_install = {"runner": None, "log": []}
+
+
+class FLOWMDM_OT_install_dependencies(bpy.types.Operator):
+    """Download and install PyTorch and open_clip into the extension's user folder (needs online access)"""
+    bl_idname = "flowmdm.install_dependencies"
+    bl_label = "Install Dependencies"
+
+    @classmethod
+    def poll(cls, context):
+        if not bpy.app.online_access:
+            cls.poll_message_set("Online access is off (Preferences ▸ System ▸ Network)")
+            return False
+        return _install["runner"] is None or not _install["runner"].running
+
+    def execute(self, context):
+        if not deps.missing_modules():
+            self.report({'INFO'}, deps.status_line())
+            return {'FINISHED'}
+        log = _install["log"]
+        log.clear()
+        if bpy.app.background:
+            try:
+                deps.install(log.append)
+            except (PermissionError, RuntimeError, OSError) as error:
+                self.report({'ERROR'}, str(error))
+                return {'CANCELLED'}
+            self.report({'INFO'}, deps.status_line())
+            return {'FINISHED'}
+        _install["runner"] = jobs.JobRunner(lambda progress, cancel: deps.install(log.append)).start()
+        bpy.app.timers.register(_watch_install, first_interval=1.0)
+        self.report({'INFO'}, "Installing dependencies in the background; this can take several minutes")
+        return {'FINISHED'}
+
+
+def _watch_install():
+    """Timer: report the end of the install (UI only; timers never fire in background mode)."""
+    runner = _install["runner"]
+    _, final = runner.drain()
+    if final is None:
+        return 1.0
+    if isinstance(final, jobs.Failed):
+        print("\n".join(_install["log"][-40:]))
+        print(f"FlowMDM: installing dependencies failed: {final.error}")
+    else:
+        print(f"FlowMDM: {deps.status_line()} (restart Blender if torch was imported before)")
+    for window in bpy.context.window_manager.windows:
+        for area in window.screen.areas:
+            area.tag_redraw()
+    return None
+
+
+class FLOWMDM_OT_free_model(bpy.types.Operator):
+    """Unload the FlowMDM model and release its (GPU) memory; the next take loads it again"""
+    bl_idname = "flowmdm.free_model"
+    bl_label = "Free Model"
+
+    def execute(self, context):
+        freed = model_cache.free_model()
+        self.report({'INFO'}, "Model freed" if freed else "No model was loaded")
+        return {'FINISHED'}
+
+
+CLASSES = (FLOWMDM_OT_install_dependencies, FLOWMDM_OT_free_model)

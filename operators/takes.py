@@ -1,0 +1,72 @@
+"""Switch between takes; show, hide and refresh the jerk-coloured trajectories."""
+import bpy
+from bpy.props import StringProperty
+
+
+def _armature(context):
+    from ..flowmdm_blender.armature import find_armature
+    return find_armature(context.scene)
+
+
+class FLOWMDM_OT_take_set(bpy.types.Operator):
+    """Make this take the armature's active action (earlier takes are always kept)"""
+    bl_idname = "flowmdm.take_set"
+    bl_label = "Switch Take"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    action_name: StringProperty(name="Take")
+
+    def execute(self, context):
+        from ..flowmdm_blender import takes, trajectories
+        ob, action = _armature(context), bpy.data.actions.get(self.action_name)
+        if ob is None or action is None:
+            self.report({'ERROR'}, f"No FlowMDM armature or no take named '{self.action_name}'")
+            return {'CANCELLED'}
+        try:
+            takes.set_active_take(ob, action)
+        except ValueError as error:
+            self.report({'ERROR'}, str(error))
+            return {'CANCELLED'}
+        if bpy.data.collections.get(trajectories.COLLECTION) is not None:
+            trajectories.refresh_trajectories(ob, context.scene)
+        return {'FINISHED'}
+
+
+class FLOWMDM_OT_trajectories_refresh(bpy.types.Operator):
+    """Rebuild the root and hand trajectories from the active take, coloured by jerk"""
+    bl_idname = "flowmdm.trajectories_refresh"
+    bl_label = "Refresh Trajectories"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    @classmethod
+    def poll(cls, context):
+        return _armature(context) is not None
+
+    def execute(self, context):
+        from ..flowmdm_blender import trajectories
+        built = trajectories.refresh_trajectories(_armature(context), context.scene)
+        self.report({'INFO'}, f"{len(built)} trajectories")
+        return {'FINISHED'}
+
+
+class FLOWMDM_OT_trajectories_toggle(bpy.types.Operator):
+    """Show or hide the jerk-coloured trajectories"""
+    bl_idname = "flowmdm.trajectories_toggle"
+    bl_label = "Show/Hide Trajectories"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    def execute(self, context):
+        from ..flowmdm_blender import trajectories
+        collection = bpy.data.collections.get(trajectories.COLLECTION)
+        if collection is None or not collection.objects:
+            if _armature(context) is None:
+                self.report({'ERROR'}, "Nothing to show: generate a take first")
+                return {'CANCELLED'}
+            trajectories.refresh_trajectories(_armature(context), context.scene)
+            return {'FINISHED'}
+        hide = not collection.hide_viewport
+        collection.hide_viewport = collection.hide_render = hide
+        return {'FINISHED'}
+
+
+CLASSES = (FLOWMDM_OT_take_set, FLOWMDM_OT_trajectories_refresh, FLOWMDM_OT_trajectories_toggle)

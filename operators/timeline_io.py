@@ -1,0 +1,81 @@
+"""Timeline JSON import/export and import from timeline markers."""
+import bpy
+from bpy.props import BoolProperty, StringProperty
+from bpy_extras.io_utils import ExportHelper, ImportHelper
+
+from ..flowmdm_blender import preferences
+from ..flowmdm_blender.properties import read_strips, scene_fps, write_strips
+
+DEFAULT_SECONDS = 3.0
+
+
+def _model_fps(context) -> float:
+    """The frame rate timeline files are measured in: the selected model's."""
+    from ..flowmdm_blender import generate
+    return generate.trained_range(generate.settings_from_preferences(preferences.get(context))).fps
+
+
+class FLOWMDM_OT_timeline_import(bpy.types.Operator, ImportHelper):
+    """Replace the strips with a FlowMDM timeline JSON file ({"text": [...], "lengths": [...]})"""
+    bl_idname = "flowmdm.timeline_import"
+    bl_label = "Import Timeline"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    filename_ext = ".json"
+    filter_glob: StringProperty(default="*.json", options={'HIDDEN'})
+
+    def execute(self, context):
+        from ..flowmdm_blender import timeline_io
+        scene = context.scene
+        try:
+            strips = timeline_io.read_timeline_file(self.filepath, scene_fps(scene), _model_fps(context), scene.frame_start)
+        except ValueError as error:
+            self.report({'ERROR'}, str(error))
+            return {'CANCELLED'}
+        write_strips(scene, strips, 0)
+        self.report({'INFO'}, f"Imported {len(strips)} strips")
+        return {'FINISHED'}
+
+
+class FLOWMDM_OT_timeline_export(bpy.types.Operator, ExportHelper):
+    """Save the strips as a FlowMDM timeline JSON file (lengths in model frames, plus start frames)"""
+    bl_idname = "flowmdm.timeline_export"
+    bl_label = "Export Timeline"
+
+    filename_ext = ".json"
+    filter_glob: StringProperty(default="*.json", options={'HIDDEN'})
+
+    def execute(self, context):
+        from ..flowmdm_blender import timeline_io
+        scene = context.scene
+        try:
+            timeline_io.write_timeline_file(self.filepath, read_strips(scene), scene_fps(scene), _model_fps(context))
+        except (ValueError, OSError) as error:
+            self.report({'ERROR'}, str(error))
+            return {'CANCELLED'}
+        self.report({'INFO'}, f"Exported {len(scene.flowmdm_strips)} strips to {self.filepath}")
+        return {'FINISHED'}
+
+
+class FLOWMDM_OT_strips_from_markers(bpy.types.Operator):
+    """Replace the strips with one strip per timeline marker, each lasting until the next marker"""
+    bl_idname = "flowmdm.strips_from_markers"
+    bl_label = "Strips from Markers"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    selected_only: BoolProperty(name="Selected Markers Only", default=False)
+
+    def execute(self, context):
+        from ..flowmdm_blender import timeline_io
+        scene = context.scene
+        markers = [(m.name, m.frame) for m in scene.timeline_markers if m.select or not self.selected_only]
+        strips = timeline_io.strips_from_markers(markers, scene.frame_end, round(DEFAULT_SECONDS * scene_fps(scene)))
+        if not strips:
+            self.report({'ERROR'}, "No named timeline markers: add markers (M in the Timeline) and name them after the actions.")
+            return {'CANCELLED'}
+        write_strips(scene, strips, 0)
+        self.report({'INFO'}, f"Made {len(strips)} strips from markers")
+        return {'FINISHED'}
+
+
+CLASSES = (FLOWMDM_OT_timeline_import, FLOWMDM_OT_timeline_export, FLOWMDM_OT_strips_from_markers)

@@ -1,0 +1,20 @@
+"""Panels, the strip list, the Timeline overlay and the status-bar progress."""
+import bpy
+
+from . import overlay, panels, status_bar, strip_list
+
+CLASSES = (*strip_list.CLASSES, *panels.CLASSES)
+
+
+def register() -> None:
+    for cls in CLASSES:
+        bpy.utils.register_class(cls)
+    overlay.register()
+    status_bar.register()
+
+
+def unregister() -> None:
+    status_bar.unregister()
+    overlay.unregister()
+    for cls in reversed(CLASSES):
+        bpy.utils.unregister_class(cls)

@@ -1,0 +1,86 @@
+"""The strips as labelled bars along the bottom of the Timeline and Dope Sheet.
+
+GPU shaders cannot be created in background mode, so the shader is made on the first real draw and
+the callback does nothing headless. Colours alternate orange and purple like FlowMDM's own videos;
+strips with errors (overlaps, empty text) are red.
+"""
+import bpy
+
+BAR_HEIGHT = 18
+MARGIN = 2
+COLORS = ((0.95, 0.55, 0.15, 0.55), (0.55, 0.35, 0.85, 0.55))
+ERROR_COLOR = (0.9, 0.15, 0.15, 0.7)
+FONT_ID = 0
+
+_shader = None
+_handle = None
+
+
+def _get_shader():
+    global _shader
+    if _shader is None:
+        import gpu
+        _shader = gpu.shader.from_builtin('UNIFORM_COLOR')
+    return _shader
+
+
+def bar_rectangles(strips, view_to_region, region_width: int):
+    """(x0, x1, strip index) of each strip's visible bar; `view_to_region(frame) -> x pixels`."""
+    bars = []
+    for i, strip in enumerate(strips):
+        x0, x1 = view_to_region(strip.start), view_to_region(strip.start + strip.duration)
+        if x1 < 0 or x0 > region_width:
+            continue
+        bars.append((max(x0, 0), min(x1, region_width), i))
+    return bars
+
+
+def draw_strips_overlay():
+    if bpy.app.background:
+        return
+    context = bpy.context
+    area, region, scene = context.area, context.region, context.scene
+    if area is None or region is None or scene is None or not scene.flowmdm.show_overlay:
+        return
+    if area.ui_type not in {'TIMELINE', 'DOPESHEET'} or not len(scene.flowmdm_strips):
+        return
+    import blf
+    import gpu
+    from gpu_extras.batch import batch_for_shader
+    from ..flowmdm_blender.properties import read_strips
+    from .validation import scene_issues
+
+    strips = read_strips(scene)
+    bad = {issue.index for issue in scene_issues(context) if issue.level == "ERROR"}
+    view = region.view2d
+    shader = _get_shader()
+    gpu.state.blend_set('ALPHA')
+    y0, y1 = MARGIN, MARGIN + BAR_HEIGHT
+    bars = bar_rectangles(strips, lambda f: view.view_to_region(f, 0, clip=False)[0], region.width)
+    for x0, x1, i in bars:
+        quad = ((x0, y0), (x1 - 1, y0), (x0, y1), (x1 - 1, y1))
+        batch = batch_for_shader(shader, 'TRIS', {"pos": quad}, indices=((0, 1, 2), (2, 1, 3)))
+        shader.bind()
+        shader.uniform_float("color", ERROR_COLOR if i in bad else COLORS[i % 2])
+        batch.draw(shader)
+    blf.size(FONT_ID, 11)
+    blf.color(FONT_ID, 1.0, 1.0, 1.0, 1.0)
+    blf.enable(FONT_ID, blf.CLIPPING)
+    for x0, x1, i in bars:
+        blf.clipping(FONT_ID, x0 + 2, y0, x1 - 2, y1)
+        blf.position(FONT_ID, x0 + 4, y0 + 5, 0)
+        blf.draw(FONT_ID, strips[i].text)
+    blf.disable(FONT_ID, blf.CLIPPING)
+    gpu.state.blend_set('NONE')
+
+
+def register() -> None:
+    global _handle
+    _handle = bpy.types.SpaceDopeSheetEditor.draw_handler_add(draw_strips_overlay, (), 'WINDOW', 'POST_PIXEL')
+
+
+def unregister() -> None:
+    global _handle, _shader
+    if _handle is not None:
+        bpy.types.SpaceDopeSheetEditor.draw_handler_remove(_handle, 'WINDOW')
+    _handle, _shader = None, None

@@ -1,0 +1,132 @@
+"""Sidebar panels (3D View and Dope Sheet/Timeline ▸ Sidebar ▸ FlowMDM): strips, generation, takes, jerk."""
+import bpy
+
+from .validation import scene_issues
+
+CATEGORY = "FlowMDM"
+
+
+def _seconds(frames: int, scene) -> str:
+    return f"{frames * scene.render.fps_base / scene.render.fps:.2f} s"
+
+
+def draw_strips(layout, context):
+    scene = context.scene
+    row = layout.row()
+    row.template_list("FLOWMDM_UL_strips", "", scene, "flowmdm_strips", scene, "flowmdm_strip_index", rows=5)
+    side = row.column(align=True)
+    side.operator("flowmdm.strip_add", text="", icon='ADD')
+    side.operator("flowmdm.strip_remove", text="", icon='REMOVE')
+    side.separator()
+    side.operator("flowmdm.strip_duplicate", text="", icon='DUPLICATE')
+    side.operator("flowmdm.strip_split", text="", icon='SNAP_MIDPOINT')
+    side.separator()
+    side.operator("flowmdm.strip_move", text="", icon='TRIA_UP').direction = 'UP'
+    side.operator("flowmdm.strip_move", text="", icon='TRIA_DOWN').direction = 'DOWN'
+
+    layout.operator("flowmdm.strips_pack", icon='ALIGN_JUSTIFY')
+    index = scene.flowmdm_strip_index
+    if 0 <= index < len(scene.flowmdm_strips):
+        item = scene.flowmdm_strips[index]
+        box = layout.box()
+        box.prop(item, "text")
+        row = box.row(align=True)
+        row.prop(item, "start")
+        row.prop(item, "duration")
+        box.label(text=f"Frames {item.start}–{item.start + item.duration - 1} · {_seconds(item.duration, scene)}")
+
+    issues = scene_issues(context) if len(scene.flowmdm_strips) else []
+    for issue in issues:
+        layout.label(text=issue.message, icon='ERROR' if issue.level == "ERROR" else 'INFO')
+
+    row = layout.row(align=True)
+    row.operator("flowmdm.timeline_import", text="Import", icon='IMPORT')
+    row.operator("flowmdm.timeline_export", text="Export", icon='EXPORT')
+    row.operator("flowmdm.strips_from_markers", text="From Markers", icon='MARKER_HLT')
+    layout.prop(scene.flowmdm, "show_overlay")
+
+
+def draw_generate(layout, context):
+    scene, job = context.scene, context.window_manager.flowmdm_job
+    row = layout.row(align=True)
+    row.prop(scene.flowmdm, "seed")
+    row.prop(scene.flowmdm, "new_seed_each_take", text="", icon='FILE_REFRESH')
+    if job.running:
+        if hasattr(layout, "progress"):
+            layout.progress(factor=job.progress, type='BAR', text=job.status)
+        else:
+            layout.label(text=job.status)
+        layout.operator("flowmdm.cancel", icon='CANCEL')
+    else:
+        layout.operator("flowmdm.generate", icon='PLAY')
+        if job.status:
+            layout.label(text=job.status, icon='INFO')
+    if job.error:
+        box = layout.box()
+        box.alert = True
+        for i, line in enumerate(_wrap(job.error, 60)):
+            box.label(text=line, icon='ERROR' if i == 0 else 'BLANK1')
+
+
+def _wrap(text: str, width: int) -> list[str]:
+    words, lines, line = text.split(), [], ""
+    for word in words:
+        if line and len(line) + 1 + len(word) > width:
+            lines.append(line)
+            line = word
+        else:
+            line = f"{line} {word}".strip()
+    return lines + ([line] if line else [])
+
+
+def draw_takes(layout, context):
+    from ..flowmdm_blender import takes
+    from ..flowmdm_blender.armature import find_armature
+    ob = find_armature(context.scene)
+    if ob is None:
+        layout.label(text="No takes yet: generate one")
+        return
+    active = takes.active_take(ob)
+    for action in takes.list_takes(ob):
+        icon = 'RADIOBUT_ON' if action == active else 'RADIOBUT_OFF'
+        layout.operator("flowmdm.take_set", text=action.name, icon=icon, depress=action == active).action_name = action.name
+
+
+def draw_jerk(layout, context):
+    from ..flowmdm_blender.armature import find_armature
+    from ..flowmdm_blender.trajectories import read_transition_metrics
+    layout.operator("flowmdm.trajectories_refresh", icon='CURVE_PATH')
+    layout.operator("flowmdm.trajectories_toggle", icon='HIDE_OFF')
+    ob = find_armature(context.scene)
+    metrics = read_transition_metrics(ob) if ob is not None else []
+    if not metrics:
+        return
+    grid = layout.grid_flow(columns=3, even_columns=False, align=True)
+    for header in ("Transition", "PJ", "AUJ"):
+        grid.label(text=header)
+    for entry in metrics:
+        grid.label(text=f"{entry['from']} → {entry['to']}")
+        grid.label(text=f"{entry['peak_jerk']:.3f}")
+        grid.label(text=f"{entry['auj']:.3f}")
+
+
+SECTIONS = (
+    ("strips", "FlowMDM Strips", draw_strips, set()),
+    ("generate", "Generate", draw_generate, set()),
+    ("takes", "Takes", draw_takes, {'DEFAULT_CLOSED'}),
+    ("jerk", "Jerk", draw_jerk, {'DEFAULT_CLOSED'}),
+)
+SPACES = (("view3d", 'VIEW_3D'), ("dopesheet", 'DOPESHEET_EDITOR'))
+
+
+def _panel_class(space_key, space_type, key, label, draw_fn, options):
+    def draw(self, context):
+        draw_fn(self.layout, context)
+    return type(f"FLOWMDM_PT_{space_key}_{key}", (bpy.types.Panel,), {
+        "bl_label": label, "bl_space_type": space_type, "bl_region_type": 'UI', "bl_category": CATEGORY,
+        "bl_options": options, "draw": draw,
+    })
+
+
+CLASSES = tuple(_panel_class(space_key, space_type, *section)
+                for space_key, space_type in SPACES for section in SECTIONS)
