@@ -18,6 +18,7 @@ from .positional import apply_rotary
 
 ATTENTION_IMPLEMENTATIONS = ("efficient", "naive")
 PAD_GROUP = -1
+OUTSIDE_GROUP = -2   # positions before 0 / after T-1 created by the banded layout: they only see each other
 
 
 def naive_attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, group: torch.Tensor,
@@ -54,9 +55,9 @@ def banded_attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, group: t
     q_blk = F.pad(q, (0, 0, 0, tail)).view(B, h, n_blocks, C, dh)
     q_blk = q_blk.transpose(1, 2).reshape(B * n_blocks, h, C, dh)                 # [B*nb, h, C, dh]
 
-    group_pad = F.pad(group, (H, H + tail), value=PAD_GROUP)                      # [B, T + 2H + tail]
+    group_pad = F.pad(group, (H, H + tail), value=OUTSIDE_GROUP)                      # [B, T + 2H + tail]
     key_group = group_pad.unfold(1, width, C)                                    # [B, nb, width]
-    query_group = F.pad(group, (0, tail), value=PAD_GROUP).view(B, n_blocks, C)  # [B, nb, C]
+    query_group = F.pad(group, (0, tail), value=OUTSIDE_GROUP).view(B, n_blocks, C)  # [B, nb, C]
     # query i (local) sits at key column i + H; the window is columns i .. i + 2H
     offset = torch.arange(width, device=q.device)[None, :] - torch.arange(C, device=q.device)[:, None]
     in_window = (offset >= 0) & (offset <= 2 * H)                                # [C, width]

@@ -1,0 +1,246 @@
+"""FlowMDM denoiser: official key layout, positional conventions, segment semantics, input validation."""
+import math
+
+import pytest
+import torch
+
+from model_core.config import FlowMDMConfig
+from model_core.denoiser import FlowMDM
+from model_core.positional import AbsoluteSinusoid, Rotary, apply_rotary, timestep_table
+from model_factory import tiny_config, tiny_model
+
+torch.set_num_threads(1)
+
+
+def official_listing(J: int) -> dict[str, tuple[int, ...]]:
+    """The 132 keys and shapes of spec §4.2 (default hyperparameters, without CLIP)."""
+    keys = {
+        "sequence_pos_encoder.pe": (5000, 1, 512),
+        "embed_timestep.sequence_pos_encoder.pe": (5000, 1, 512),
+        "embed_timestep.time_embed.0.weight": (512, 512), "embed_timestep.time_embed.0.bias": (512,),
+        "embed_timestep.time_embed.2.weight": (512, 512), "embed_timestep.time_embed.2.bias": (512,),
+        "embed_text.weight": (512, 512), "embed_text.bias": (512,),
+        "input_process.poseEmbedding.weight": (512, J), "input_process.poseEmbedding.bias": (512,),
+        "seqTransEncoder.pos_emb.absolute.scale": (1,),
+        "seqTransEncoder.project_in.weight": (512, 512), "seqTransEncoder.project_in.bias": (512,),
+        "seqTransEncoder.attn_layers.rotary_pos_emb.relative.inv_freq": (16,),
+        "seqTransEncoder.attn_layers.final_norm.weight": (512,),
+        "seqTransEncoder.attn_layers.final_norm.bias": (512,),
+        "seqTransEncoder.project_out.weight": (512, 512), "seqTransEncoder.project_out.bias": (512,),
+        "output_process.poseFinal.weight": (J, 512), "output_process.poseFinal.bias": (J,),
+    }
+    for i in range(0, 16, 2):
+        p = f"seqTransEncoder.attn_layers.layers.{i}."
+        keys.update({p + "0.0.weight": (512,), p + "0.0.bias": (512,),
+                     p + "1.custom_query_fn.weight": (512, 1024), p + "1.custom_query_fn.bias": (512,),
+                     p + "1.to_q.weight": (256, 512), p + "1.to_k.weight": (256, 512),
+                     p + "1.to_v.weight": (256, 512), p + "1.to_out.weight": (512, 256)})
+    for i in range(1, 16, 2):
+        p = f"seqTransEncoder.attn_layers.layers.{i}."
+        keys.update({p + "0.0.weight": (512,), p + "0.0.bias": (512,),
+                     p + "1.ff.0.0.weight": (1024, 512), p + "1.ff.0.0.bias": (1024,),
+                     p + "1.ff.3.weight": (512, 1024), p + "1.ff.3.bias": (512,)})
+    return keys
+
+
+@pytest.mark.parametrize("dataset,J,params", [("babel", 135, 18_263_176), ("humanml", 263, 18_394_376)])
+def test_full_size_state_dict_matches_official_layout(dataset, J, params):
+    model = FlowMDM(FlowMDMConfig(dataset=dataset))
+    listing = {k: tuple(v.shape) for k, v in model.state_dict().items()}
+    expected = official_listing(J)
+    assert len(expected) == 132
+    assert listing == expected
+    assert sum(p.numel() for p in model.parameters()) == params   # spec §2.1, computed from the repo
+
+
+def test_timestep_table_is_interleaved_sin_cos():
+    pe = timestep_table(512)
+    for t, k in [(0, 0), (1, 0), (7, 3), (999, 100), (4999, 255)]:
+        omega = math.exp(-math.log(10000.0) * 2 * k / 512)
+        assert pe[t, 0, 2 * k].item() == pytest.approx(math.sin(t * omega), abs=2e-4)
+        assert pe[t, 0, 2 * k + 1].item() == pytest.approx(math.cos(t * omega), abs=2e-4)
+    model = tiny_model()
+    assert model.embed_timestep.sequence_pos_encoder.pe is model.sequence_pos_encoder.pe   # one table, two keys
+
+
+def test_absolute_sinusoid_is_concatenated_and_scaled():
+    ape = AbsoluteSinusoid(512)
+    assert ape.scale.item() == pytest.approx(512 ** -0.5)
+    emb = ape(torch.tensor([0.0, 5.0, 37.0]))
+    for row, p in enumerate([0, 5, 37]):
+        for j in (0, 17, 255):
+            f = 10000 ** (-j / 256)
+            assert emb[row, j].item() == pytest.approx(math.sin(p * f) * 512 ** -0.5, abs=1e-6)
+            assert emb[row, 256 + j].item() == pytest.approx(math.cos(p * f) * 512 ** -0.5, abs=1e-6)
+
+
+def test_rotary_depends_on_relative_offset_only():
+    rotary = Rotary(32)
+    assert torch.allclose(rotary.inv_freq, 10000 ** (-torch.arange(0, 32, 2) / 32))
+    gen = torch.Generator().manual_seed(0)
+    q, k = torch.randn(1, 1, 1, 64, generator=gen), torch.randn(1, 1, 1, 64, generator=gen)
+
+    def score(pq, pk):
+        aq, ak = rotary(torch.tensor([float(pq)])), rotary(torch.tensor([float(pk)]))
+        rq = apply_rotary(q, aq.cos(), aq.sin())
+        rk = apply_rotary(k, ak.cos(), ak.sin())
+        assert torch.equal(rq[..., 32:], q[..., 32:])                 # channels past 32 pass through
+        return (rq * rk).sum().item()
+
+    assert score(3, 10) == pytest.approx(score(103, 110), abs=1e-4)
+    assert score(3, 10) != pytest.approx(score(3, 12), abs=1e-3)
+    assert score(0, 0) == pytest.approx((q * k).sum().item(), abs=1e-5)
+
+
+def inputs(lengths, seed=0, B=1, t=500):
+    gen = torch.Generator().manual_seed(seed)
+    T = sum(lengths)
+    return (torch.randn(B, T, 135, generator=gen), torch.full((B,), t),
+            torch.randn(B, len(lengths), 512, generator=gen), torch.tensor([lengths] * B))
+
+
+def test_absolute_step_restarts_positions_in_each_segment():
+    """APE step: a segment predicts the same wherever it sits in the composition."""
+    model = tiny_model()
+    x, t, text, _ = inputs([12, 10])
+    prefix_x, _, prefix_text, _ = inputs([7], seed=1)
+    with torch.no_grad():
+        alone = model.predict_x0(x, t, text, torch.tensor([[12, 10]]), absolute=True)
+        shifted = model.predict_x0(torch.cat([prefix_x, x], 1), t, torch.cat([prefix_text, text], 1),
+                                   torch.tensor([[7, 12, 10]]), absolute=True)
+        # the same frames as ONE segment (positions not restarting at frame 12) predict differently
+        merged = model.predict_x0(x, t, text[:, :1], torch.tensor([[22]]), absolute=True)
+    assert torch.allclose(alone, shifted[:, 7:], atol=1e-5, rtol=0)
+    assert (alone[:, 12:] - merged[:, 12:]).abs().max() > 1e-3
+
+
+def test_each_frame_is_conditioned_on_its_own_segment_text():
+    model = tiny_model()
+    x, t, text, lengths = inputs([10, 10])
+    other = text.clone()
+    other[:, 1] = torch.randn(512)
+    with torch.no_grad():
+        a = model.predict_x0(x, t, text, lengths, absolute=True)
+        b = model.predict_x0(x, t, other, lengths, absolute=True)
+    assert torch.equal(a[:, :10], b[:, :10])
+    assert (a[:, 10:] - b[:, 10:]).abs().max() > 1e-3
+
+
+def test_zero_text_is_unconditional_through_embed_text_bias():
+    model = tiny_model()
+    x, t, text, lengths = inputs([8, 9])
+    zeros = torch.zeros_like(text)
+    with torch.no_grad():
+        before = model.predict_x0(x, t, zeros, lengths, absolute=False)
+        model.embed_text.weight.normal_()                  # the weight never sees a zero feature
+        after = model.predict_x0(x, t, zeros, lengths, absolute=False)
+        model.embed_text.bias.add_(1.0)                    # the bias is the unconditional token
+        shifted = model.predict_x0(x, t, zeros, lengths, absolute=False)
+    assert torch.equal(before, after)
+    assert (before - shifted).abs().max() > 1e-3
+
+
+def test_timestep_changes_the_prediction():
+    model = tiny_model()
+    x, t, text, lengths = inputs([8, 9])
+    with torch.no_grad():
+        a = model.predict_x0(x, torch.tensor([10]), text, lengths, absolute=False)
+        b = model.predict_x0(x, torch.tensor([900]), text, lengths, absolute=False)
+    assert (a - b).abs().max() > 1e-3
+
+
+def test_forward_train_mixes_modes_padding_and_condition_dropout():
+    model = tiny_model()
+    x0, t0, text0, len0 = inputs([6, 9, 5], seed=0)        # 20 frames
+    x1, t1, text1, len1 = inputs([11, 4], seed=1)          # 15 frames, padded to 20 with a 0-length segment
+    x = torch.cat([x0, torch.cat([x1, torch.randn(1, 5, 135)], 1)])
+    t = torch.tensor([500, 37])
+    text = torch.cat([text0, torch.cat([text1, torch.randn(1, 1, 512)], 1)])
+    lengths = torch.tensor([[6, 9, 5], [11, 4, 0]])
+    relative = torch.tensor([False, True])
+    drop = torch.tensor([[False, True, False], [False, False, False]])
+    with torch.no_grad():
+        batch = model.forward_train(x, t, text, lengths, relative, drop)
+        text0_dropped = text0.clone()
+        text0_dropped[:, 1] = 0
+        alone0 = model.predict_x0(x0, t0, text0_dropped, len0, absolute=True)
+        alone1 = model.predict_x0(x1, torch.tensor([37]), text1, len1, absolute=False)
+    assert torch.allclose(batch[0], alone0[0], atol=1e-5, rtol=0)
+    assert torch.allclose(batch[1, :15], alone1[0], atol=1e-5, rtol=0)
+    assert torch.equal(batch[1, 15:], torch.zeros(5, 135))   # padding predicts 0
+
+
+def test_training_mode_applies_dropout_and_backpropagates():
+    model = tiny_model(dropout=0.5)
+    x, t, text, lengths = inputs([10, 10], B=2)
+    relative = torch.tensor([True, False])
+    model.train()
+    torch.manual_seed(1)
+    a = model.forward_train(x, t, text, lengths, relative)
+    torch.manual_seed(1)
+    b = model.forward_train(x, t, text, lengths, relative)
+    torch.manual_seed(2)
+    c = model.forward_train(x, t, text, lengths, relative)
+    assert torch.equal(a, b) and not torch.equal(a, c)
+    model.eval()
+    with torch.no_grad():
+        assert torch.equal(model.forward_train(x, t, text, lengths, relative),
+                           model.forward_train(x, t, text, lengths, relative))
+    model = tiny_model(dropout=0.0).train()
+    model.forward_train(x, t, text, lengths, relative).square().mean().backward()
+    no_grad = [n for n, p in model.named_parameters() if p.grad is None or p.grad.abs().sum() == 0]
+    assert no_grad == []
+
+
+def test_bf16_autocast_runs_and_returns_float32():
+    model = tiny_model()
+    x, t, text, lengths = inputs([30, 20])
+    with torch.no_grad():
+        reference = model.predict_x0(x, t, text, lengths, absolute=False)
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            low = model.predict_x0(x, t, text, lengths, absolute=False)
+    assert low.dtype == torch.float32 and torch.isfinite(low).all()
+    # bf16 keeps ~3 significant digits: the deviation stays a small fraction of the output's scale
+    assert (low - reference).abs().max() < 0.05 * reference.abs().max()
+
+
+def test_attachments_stay_out_of_the_state_dict():
+    model = tiny_model()
+    keys = set(model.state_dict())
+    model.text_encoder = torch.nn.Linear(3, 3)             # even an nn.Module is only attached
+    model.codec = object()
+    assert set(model.state_dict()) == keys
+    with pytest.raises(ValueError, match="attention must be one of"):
+        model.attention = "flash"
+
+
+@pytest.mark.parametrize("change,message", [
+    (lambda a: a.update(x=torch.randn(1, 20, 263)), r"x_t must be \[B, T, 135\]"),
+    (lambda a: a.update(lengths=torch.tensor([[10, 9]])), "sum to T=20"),
+    (lambda a: a.update(lengths=torch.tensor([[20, 0]])), "at least 1 frame"),
+    (lambda a: a.update(lengths=torch.tensor([[10.0, 10.0]])), "integer"),
+    (lambda a: a.update(text=torch.randn(1, 2, 256)), r"text_features must be \[B=1, S, 512\]"),
+    (lambda a: a.update(text=torch.randn(1, 3, 512)), r"lengths must be \[B, S\]=\(1, 3\)"),
+    (lambda a: a.update(t=torch.tensor([0.5])), "t must be an integer tensor"),
+    (lambda a: a.update(t=torch.tensor([5000])), r"t must lie in \[0, 4999\]"),
+])
+def test_bad_inputs_give_clear_errors(change, message):
+    model = tiny_model()
+    x, t, text, lengths = inputs([10, 10])
+    args = dict(x=x, t=t, text=text, lengths=lengths)
+    change(args)
+    with pytest.raises(ValueError, match=message):
+        model.predict_x0(args["x"], args["t"], args["text"], args["lengths"], absolute=True)
+
+
+def test_too_long_composition_is_refused():
+    model = tiny_model(max_total_frames=50)
+    x, t, text, lengths = inputs([30, 30])
+    with pytest.raises(ValueError, match="exceed the supported maximum of 50"):
+        model.predict_x0(x, t, text, lengths, absolute=True)
+
+
+def test_tiny_config_is_small_but_keeps_the_structure():
+    cfg = tiny_config()
+    assert cfg.feature_dim == 135 and cfg.attention_inner_dim != cfg.latent_dim
+    assert cfg.rotary_dim < cfg.dim_head
