@@ -95,8 +95,11 @@ def _load_raw(path: Path) -> dict:
         magic = handle.read(4)
         handle.seek(0)
         if magic.startswith(b"PK"):  # .npz is a zip archive
-            with np.load(handle, allow_pickle=False) as archive:
-                return {k: archive[k] for k in archive.files if k in ARRAY_KEYS}
+            try:
+                with np.load(handle, allow_pickle=False) as archive:
+                    return {k: archive[k] for k in archive.files if k in ARRAY_KEYS}
+            except (ValueError, OSError) as err:  # e.g. an object array, which would need pickle
+                raise ValueError(f"{path} is not a readable SMPL model .npz ({err})") from None
         try:
             data = _ModelUnpickler(handle, encoding="latin1").load()
         except (pickle.UnpicklingError, EOFError, ValueError, TypeError, AttributeError, IndexError) as err:

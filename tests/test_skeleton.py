@@ -305,6 +305,10 @@ def test_foreign_and_broken_files_give_clear_errors(tmp_path, monkeypatch):
     np.savez(odd, v_template=vertices, J_regressor=regressor)
     with pytest.raises(ValueError, match="30 joints"):
         load_smpl_skeleton(odd)
+    pickled_inside = tmp_path / "objects.npz"
+    np.savez(pickled_inside, v_template=vertices, J_regressor=np.array([{"sparse": True}], dtype=object))
+    with pytest.raises(ValueError, match="not a readable SMPL model .npz"):
+        read_smpl_model(pickled_inside)
 
 
 class _RunsCode:
