@@ -13,7 +13,7 @@ from pathlib import Path
 import torch
 
 from .. import demo
-from ..checkpoint import load_model
+from ..checkpoint import load_checkpoint
 from ..config import FlowMDMConfig
 from ..denoiser import FlowMDM
 from ..text import build_text_encoder
@@ -96,8 +96,8 @@ def main(argv: list[str] | None = None) -> int:
         if not args.out.exists():
             print(f"error: --resume given but {args.out} does not exist", file=sys.stderr)
             return 2
-        model = load_model(args.out, clip_path=args.clip, device=args.device)
-        resume_state = torch.load(args.out, map_location="cpu", weights_only=True).get("train_state")
+        checkpoint = load_checkpoint(args.out, clip_path=args.clip, device=args.device)
+        model, resume_state = checkpoint.model, checkpoint.train_state
         if resume_state is None:
             print(f"error: {args.out} holds no training state to resume", file=sys.stderr)
             return 2

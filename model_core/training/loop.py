@@ -82,7 +82,7 @@ def train(model, dataset: MotionDataset, config: TrainConfig, out_path: str | Pa
     """Train in place; saves `out_path` every `save_every` steps and at the end. Returns the final train state.
 
     `resume_state` is the `train_state` stored in a checkpoint by this function: optimizer, step and RNG
-    continue where they stopped, so a resumed run equals an uninterrupted one.
+    continue where they stopped, and dropout is seeded per step, so a resumed run equals an uninterrupted one.
     """
     from tqdm import tqdm
 
@@ -111,6 +111,7 @@ def train(model, dataset: MotionDataset, config: TrainConfig, out_path: str | Pa
     started = time.perf_counter()
     bar = tqdm(total=config.steps, initial=step, disable=not progress, desc="train", unit="step")
     while step < config.steps:
+        torch.manual_seed(config.seed * 1_000_003 + step)   # dropout draws depend on the step only: resumable
         batch = dataset.random_batch(config.batch_size, generator).to(device)
         loss, per_sample, t = training_loss(model, batch, schedule, generator, config.bf16)
         optimizer.zero_grad(set_to_none=True)
