@@ -93,7 +93,8 @@ def load_weights(model: FlowMDM, state: dict[str, torch.Tensor], source: str = "
     if missing or unexpected:
         raise CheckpointError(f"{source} does not match the FlowMDM layout: "
                               f"{len(missing)} missing key(s) {_first(missing)}, "
-                              f"{len(unexpected)} unexpected key(s) {_first(unexpected)}")
+                              f"{len(unexpected)} unexpected key(s) {_first(unexpected)}"
+                              + _layer_count_hint(model, state))
     wrong = [f"{k}: file {tuple(v.shape)} vs model {tuple(expected[k].shape)}"
              for k, v in state.items() if tuple(v.shape) != tuple(expected[k].shape)]
     if wrong:
@@ -197,6 +198,15 @@ def _warn_if_formula_differs(model: FlowMDM, state: dict, source: str) -> None:
     for key, formula in formulas.items():
         if key in state and not torch.allclose(state[key].float().cpu(), formula(), atol=1e-4):
             warnings.warn(f"{source}: buffer {key} differs from its formula; using the file's values", stacklevel=3)
+
+
+def _layer_count_hint(model: FlowMDM, state: dict) -> str:
+    prefix = "seqTransEncoder.attn_layers.layers."
+    indices = {int(k[len(prefix):].split(".")[0]) for k in state if k.startswith(prefix)}
+    in_file = (max(indices) + 2) // 2 if indices else 0
+    if in_file == model.config.layers:
+        return ""
+    return f"; the file has {in_file} layers, the configuration (args.json or stored config) says {model.config.layers}"
 
 
 def _first(items: list[str], n: int = 5) -> str:

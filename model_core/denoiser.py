@@ -172,8 +172,10 @@ class FlowMDM(nn.Module):
         """x_t [B, T, J], t [B], text_features [B, S, clip] (zeros = unconditional), lengths [B, S]
         (sum <= T; the rest is padding), relative [B] bool (w). Returns x0 [B, T, J] (0 on padding)."""
         B, T, _ = x_t.shape
+        device = x_t.device
+        t, lengths, text_features = t.to(device), lengths.to(device), text_features.to(device, x_t.dtype)
+        relative = relative.to(device=device, dtype=torch.bool)
         segment, position, valid = segment_layout(lengths, T)
-        relative = relative.to(device=x_t.device, dtype=torch.bool)
 
         text = self.embed_text(text_features)                                    # [B, S, d]
         index = segment.clamp(max=text.shape[1] - 1)[..., None].expand(-1, -1, text.shape[-1])
