@@ -76,7 +76,7 @@ def _absolute(path: str) -> str:
 
 def trained_range(settings: Settings) -> TrainedRange:
     """The loaded model's trained range if it is this checkpoint's, else the dataset's defaults."""
-    model = model_cache.loaded_model()
+    model = model_cache.loaded_model(settings.checkpoint)
     config = getattr(model, "config", None)
     if config is None:
         defaults = submodule("config").DATASET_DEFAULTS[settings.dataset_hint]

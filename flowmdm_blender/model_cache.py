@@ -14,29 +14,9 @@ _cache: dict[tuple[str, str, str], object] = {}
 
 
 def resolve_device(choice: str) -> str:
-    """'auto' → the best available torch device; 'cpu', 'cuda', 'cuda:N', 'mps' are checked."""
-    import torch
-
-    choice = (choice or "auto").lower()
-    if choice == "auto":
-        if torch.cuda.is_available():
-            return "cuda"
-        if getattr(torch.backends, "mps", None) is not None and torch.backends.mps.is_available():
-            return "mps"
-        return "cpu"
-    if choice.startswith("cuda"):
-        if not torch.cuda.is_available():
-            raise RuntimeError(f"Device '{choice}' was chosen but this PyTorch build sees no CUDA GPU: "
-                               f"pick CPU or Auto in the FlowMDM preferences.")
-        index = int(choice.partition(":")[2] or 0)
-        if index >= torch.cuda.device_count():
-            raise RuntimeError(f"Device '{choice}' does not exist: {torch.cuda.device_count()} CUDA GPU(s) found.")
-    elif choice == "mps":
-        if not (getattr(torch.backends, "mps", None) and torch.backends.mps.is_available()):
-            raise RuntimeError("Apple MPS was chosen but is not available here: pick CPU or Auto.")
-    elif choice != "cpu":
-        raise RuntimeError(f"Unknown device '{choice}': use auto, cpu, cuda, cuda:N or mps.")
-    return choice
+    """'auto' → the best available device; 'cpu', 'cuda', 'cuda:N', 'mps' are checked (ValueError)."""
+    from .engine import submodule
+    return str(submodule("compose").resolve_device(choice or "auto"))
 
 
 def get_model(checkpoint: str, clip_path: str | None, device: str):
@@ -53,10 +33,13 @@ def get_model(checkpoint: str, clip_path: str | None, device: str):
         return _cache[key]
 
 
-def loaded_model():
-    """The cached model, if one is loaded (for validation against its trained range)."""
+def loaded_model(checkpoint: str | None = None):
+    """The cached model (if `checkpoint` is given: only if it was loaded from that file)."""
     with _lock:
-        return next(iter(_cache.values()), None)
+        for (path, _, _), model in _cache.items():
+            if checkpoint is None or path == os.path.realpath(checkpoint):
+                return model
+    return None
 
 
 def is_loaded() -> bool:

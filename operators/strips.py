@@ -80,8 +80,9 @@ class FLOWMDM_OT_strip_move(_StripOperator):
 
     def edit(self, scene, strips, active):
         delta = -1 if self.direction == 'UP' else 1
-        moved = strip_logic.move(strips, active, delta)
-        return moved, active + delta if moved != strips else active
+        if not 0 <= active + delta < len(strips):
+            return strips, active
+        return strip_logic.move(strips, active, delta), active + delta
 
 
 class FLOWMDM_OT_strips_pack(_StripOperator):

@@ -9,3 +9,55 @@ _ISOLATED = tempfile.mkdtemp(prefix="flowmdm-tests-")
 os.environ["HF_HUB_OFFLINE"] = "1"
 os.environ["BLENDER_USER_RESOURCES"] = os.path.join(_ISOLATED, "blender-user")
 os.environ["XDG_CACHE_HOME"] = os.path.join(_ISOLATED, "cache")
+
+
+# --- Blender extension fixtures (blender-ui) -----------------------------------------------------
+import pytest  # noqa: E402
+
+REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+EXTENSION_MODULE = "bl_ext.user_default.flowmdm"
+
+
+def _raise(error):
+    raise error
+
+
+@pytest.fixture(scope="session")
+def flowmdm_extension():
+    """The repository enabled as the `flowmdm` extension, as Blender loads it for animators.
+
+    The source folder is symlinked into the isolated `user_default` repository, so tests run the
+    package-relative imports (`bl_ext.user_default.flowmdm.*`) that the installed zip uses.
+    """
+    import addon_utils
+    import bpy
+
+    repo = os.path.join(bpy.utils.user_resource('EXTENSIONS'), "user_default")
+    os.makedirs(repo, exist_ok=True)
+    link = os.path.join(repo, "flowmdm")
+    if not os.path.lexists(link):
+        os.symlink(REPO_ROOT, link)
+    module = addon_utils.enable(EXTENSION_MODULE, default_set=True, handle_error=_raise)
+    yield module
+    addon_utils.disable(EXTENSION_MODULE, default_set=True, handle_error=_raise)
+
+
+@pytest.fixture
+def flowmdm_scene(flowmdm_extension):
+    """An empty file with the extension enabled (read_homefile keeps add-ons registered)."""
+    import bpy
+
+    bpy.ops.wm.read_homefile(use_empty=True)
+    yield bpy.context.scene
+    bpy.ops.wm.read_homefile(use_empty=True)
+
+
+@pytest.fixture(scope="session")
+def tiny_checkpoint_path(tmp_path_factory):
+    """A tiny random Babel-format model with a tiny learned text encoder, in the project's own format."""
+    from model_core.text import LearnedTextConfig, LearnedTextEncoder
+    from model_factory import tiny_model, write_own_checkpoint
+
+    model = tiny_model(seed=0)
+    model.text_encoder = LearnedTextEncoder(LearnedTextConfig(dim=32, layers=1, heads=2, ff_size=64)).eval()
+    return str(write_own_checkpoint(tmp_path_factory.mktemp("tiny-ckpt") / "tiny.pt", model))

@@ -1,0 +1,188 @@
+"""The extension's operators on the bpy module: strip editing, timeline IO, generate (both paths), cancel."""
+import json
+import sys
+
+import bpy
+import pytest
+import torch
+
+torch.set_num_threads(1)
+
+
+class Event:
+    """What modal() reads from a Blender event."""
+    def __init__(self, type, value='NOTHING'):
+        self.type, self.value = type, value
+
+
+@pytest.fixture
+def prefs(flowmdm_extension, tiny_checkpoint_path):
+    p = bpy.context.preferences.addons["bl_ext.user_default.flowmdm"].preferences
+    saved = {name: getattr(p, name) for name in ("checkpoint_choice", "custom_checkpoint", "default_steps", "device")}
+    p.checkpoint_choice, p.custom_checkpoint, p.default_steps, p.device = 'CUSTOM', tiny_checkpoint_path, 3, 'CPU'
+    yield p
+    for name, value in saved.items():
+        setattr(p, name, value)
+
+
+def generate_module():
+    return sys.modules["bl_ext.user_default.flowmdm.operators.generate"]
+
+
+def strip_rows(scene):
+    return [(s.text, s.start, s.duration) for s in scene.flowmdm_strips]
+
+
+def set_strips(scene, rows):
+    scene.flowmdm_strips.clear()
+    for text, start, duration in rows:
+        item = scene.flowmdm_strips.add()
+        item.text, item.start, item.duration = text, start, duration
+
+
+def test_strip_editing_operators(flowmdm_scene):
+    scene = flowmdm_scene
+    scene.render.fps, scene.frame_start = 30, 1
+    bpy.ops.flowmdm.strip_add()
+    bpy.ops.flowmdm.strip_add()
+    scene.flowmdm_strips[1].text = "jump"
+    assert strip_rows(scene) == [("walk forward", 1, 90), ("jump", 91, 90)]
+
+    scene.flowmdm_strip_index = 0
+    bpy.ops.flowmdm.strip_duplicate()
+    assert strip_rows(scene) == [("walk forward", 1, 90), ("walk forward", 91, 90), ("jump", 181, 90)]
+    assert scene.flowmdm_strip_index == 1
+
+    scene.frame_current = 200
+    scene.flowmdm_strip_index = 2
+    bpy.ops.flowmdm.strip_split()
+    assert strip_rows(scene)[2:] == [("jump", 181, 19), ("jump", 200, 71)]
+    scene.frame_current = 5
+    with pytest.raises(RuntimeError, match="not inside strip"):
+        bpy.ops.flowmdm.strip_split()
+
+    scene.flowmdm_strip_index = 0
+    bpy.ops.flowmdm.strip_move(direction='DOWN')
+    assert scene.flowmdm_strip_index == 1
+    bpy.ops.flowmdm.strip_remove()
+    assert [row[0] for row in strip_rows(scene)] == ["walk forward", "jump", "jump"]
+
+    scene.flowmdm_strips[1].start = 500
+    bpy.ops.flowmdm.strips_pack()
+    assert [row[1] for row in strip_rows(scene)] == [1, 91, 110]
+
+
+def test_timeline_export_import_and_markers(flowmdm_scene, prefs, tmp_path):
+    scene = flowmdm_scene
+    scene.render.fps, scene.frame_start, scene.frame_end = 30, 1, 250
+    set_strips(scene, [("walk forward", 1, 60), ("wave the right hand", 61, 45)])
+    path = tmp_path / "timeline.json"
+    bpy.ops.flowmdm.timeline_export(filepath=str(path))
+    assert json.loads(path.read_text()) == {"text": ["walk forward", "wave the right hand"], "lengths": [60, 45],
+                                            "start": [0, 60], "fps": 30.0}
+    scene.flowmdm_strips.clear()
+    bpy.ops.flowmdm.timeline_import(filepath=str(path))
+    assert strip_rows(scene) == [("walk forward", 1, 60), ("wave the right hand", 61, 45)]
+
+    (tmp_path / "bad.json").write_text('{"text": ["a"]}')
+    with pytest.raises(RuntimeError, match="missing key"):
+        bpy.ops.flowmdm.timeline_import(filepath=str(tmp_path / "bad.json"))
+
+    for name, frame in (("jump", 100), ("walk", 1)):
+        scene.timeline_markers.new(name, frame=frame)
+    bpy.ops.flowmdm.strips_from_markers()
+    assert strip_rows(scene) == [("walk", 1, 99), ("jump", 100, 151)]
+
+
+def scene_snapshot():
+    scene = bpy.context.scene
+    return (sorted(bpy.data.objects.keys()), sorted(bpy.data.actions.keys()),
+            sorted((m.name, m.frame) for m in scene.timeline_markers), scene.frame_start, scene.frame_end)
+
+
+def test_background_generate_keys_every_frame_and_takes_accumulate(flowmdm_scene, prefs):
+    scene = flowmdm_scene
+    scene.render.fps = 30
+    set_strips(scene, [("walk forward", 1, 40), ("jump", 41, 35)])
+    assert bpy.ops.flowmdm.generate() == {'FINISHED'}
+    assert bpy.ops.flowmdm.generate() == {'FINISHED'}
+    takes = sorted(a.name for a in bpy.data.actions if a.name.startswith("FlowMDM take"))
+    assert takes == ["FlowMDM take 1 · seed 42", "FlowMDM take 2 · seed 42"]
+    assert (scene.frame_start, scene.frame_end) == (1, 75)
+    job = bpy.context.window_manager.flowmdm_job
+    assert not job.running and job.status == "FlowMDM take 2 · seed 42 written" and job.error == ""
+
+    armature = next(ob for ob in scene.objects if ob.type == 'ARMATURE')
+    pelvis = armature.pose.bones["pelvis"]
+    locations = []
+    for frame in range(1, 76):
+        scene.frame_set(frame)
+        locations.append(tuple(pelvis.location))
+    assert len(set(locations)) > 60  # a new root position on (nearly) every frame: the whole range is keyed
+
+
+def test_interactive_generate_runs_on_the_worker_and_applies_on_timer(flowmdm_scene, prefs):
+    scene = flowmdm_scene
+    scene.render.fps = 24  # scene fps differs from the model's 30: durations convert, keys resample
+    set_strips(scene, [("walk forward", 10, 48)])
+    assert bpy.ops.flowmdm.generate(interactive=True) == {'RUNNING_MODAL'}
+    job = bpy.context.window_manager.flowmdm_job
+    assert job.running
+    op = generate_module().MODAL[-1]
+    assert op.modal(bpy.context, Event('MOUSEMOVE')) == {'PASS_THROUGH'}
+    generate_module().RUNNERS[-1].join(120)
+    assert op.modal(bpy.context, Event('TIMER')) == {'FINISHED'}
+    assert not job.running and generate_module().RUNNERS == []
+    assert (scene.frame_start, scene.frame_end) == (10, 57)
+    assert any(a.name == "FlowMDM take 1 · seed 42" for a in bpy.data.actions)
+
+
+def test_cancel_leaves_the_scene_exactly_as_it_was(flowmdm_scene, prefs):
+    scene = flowmdm_scene
+    set_strips(scene, [("walk forward", 1, 60)])
+    prefs.default_steps = 1000
+    before = scene_snapshot()
+    assert bpy.ops.flowmdm.generate(interactive=True) == {'RUNNING_MODAL'}
+    op, runner = generate_module().MODAL[-1], generate_module().RUNNERS[-1]
+    assert op.modal(bpy.context, Event('ESC', 'PRESS')) == {'RUNNING_MODAL'}
+    runner.join(120)
+    assert op.modal(bpy.context, Event('TIMER')) == {'CANCELLED'}
+    assert scene_snapshot() == before
+    assert bpy.context.window_manager.flowmdm_job.status == "Cancelled: the scene is unchanged"
+
+    assert bpy.ops.flowmdm.generate(interactive=True) == {'RUNNING_MODAL'}  # the Cancel button does the same
+    op, runner = generate_module().MODAL[-1], generate_module().RUNNERS[-1]
+    assert bpy.ops.flowmdm.cancel() == {'FINISHED'}
+    runner.join(120)
+    assert op.modal(bpy.context, Event('TIMER')) == {'CANCELLED'}
+    assert scene_snapshot() == before
+
+
+def test_errors_are_reported_not_swallowed(flowmdm_scene, prefs, tmp_path):
+    scene = flowmdm_scene
+    set_strips(scene, [("walk forward", 1, 60), ("jump", 30, 60)])
+    with pytest.raises(RuntimeError, match="overlaps strip 1"):
+        bpy.ops.flowmdm.generate()
+    assert "overlaps strip 1" in bpy.context.window_manager.flowmdm_job.error
+
+    set_strips(scene, [("walk forward", 1, 60)])
+    broken = tmp_path / "broken.pt"
+    broken.write_bytes(b"not a checkpoint")
+    prefs.custom_checkpoint = str(broken)
+    before = scene_snapshot()
+    assert bpy.ops.flowmdm.generate(interactive=True) == {'RUNNING_MODAL'}  # the file is read on the worker
+    op, runner = generate_module().MODAL[-1], generate_module().RUNNERS[-1]
+    runner.join(120)
+    assert op.modal(bpy.context, Event('TIMER')) == {'CANCELLED'}
+    error = bpy.context.window_manager.flowmdm_job.error
+    assert "broken.pt" in error and scene_snapshot() == before
+
+
+def test_overlay_bars_follow_the_view_and_skip_offscreen_strips(flowmdm_extension):
+    overlay = sys.modules["bl_ext.user_default.flowmdm.ui.overlay"]
+    strips_module = sys.modules["bl_ext.user_default.flowmdm.flowmdm_blender.strips"]
+    strips = [strips_module.Strip("a", 0, 10), strips_module.Strip("b", 10, 10), strips_module.Strip("c", 100, 5)]
+    bars = overlay.bar_rectangles(strips, lambda frame: 4.0 * frame - 20.0, region_width=200)
+    assert bars == [(0, 20.0, 0), (20.0, 60.0, 1)]
+    overlay.draw_strips_overlay()  # background mode: returns before touching the GPU
+    assert overlay._shader is None
