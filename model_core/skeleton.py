@@ -154,7 +154,8 @@ def inverse_kinematics(skeleton: Skeleton, joints: Tensor) -> tuple[Tensor, Tens
     Each joint's rotation is set by its children: with one child, the minimal rotation (no twist
     relative to the parent) taking the rest bone onto the target bone; with several (pelvis, spine3),
     the best-fitting rotation of all child bone directions (Kabsch). Leaves get identity. Minimal
-    swing and Kabsch are both continuous in the input, so a smooth motion gives smooth rotations.
+    swing and Kabsch are both continuous in the input, so a smooth motion gives smooth rotations
+    (the one singular pose is a bone turned exactly against its rest direction, e.g. a knee bent 180°).
     Bone lengths are not changed: FK(IK(p)) == p only when p has this skeleton's bone lengths.
     """
     if joints.dim() < 2 or joints.shape[-1] != 3 or not 1 <= joints.shape[-2] <= skeleton.num_joints:
