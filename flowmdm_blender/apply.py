@@ -12,7 +12,8 @@ import time
 import bpy
 
 from . import keyframes, takes, trajectories
-from .armature import ARMATURE_NAME, build_smpl_armature, find_armature, rest_joints_of
+from .armature import (ARMATURE_NAME, add_proxy_body, add_smpl_mesh_from_file, build_smpl_armature,
+                       find_armature, rest_joints_of)
 from .engine import submodule
 from .takes import TakeInfo
 
@@ -37,11 +38,12 @@ def show_attribute_colors(screens=None) -> None:
 
 def apply_motion(scene: bpy.types.Scene, motion, *, seed: int | None, skeleton=None,
                  frame_start: int | None = None, show_trajectories: bool = True,
-                 smpl_model_path=None) -> TakeInfo:
+                 smpl_model_path=None, body: bool = True) -> TakeInfo:
     """Write ``motion`` as a new take on the scene's FlowMDM armature (built on first use).
 
     ``skeleton`` (a model_core Skeleton) shapes a new armature; an existing one keeps its own rest
-    joints. ``smpl_model_path`` (the user's SMPL file) adds the skinned body mesh to a new armature.
+    joints. A new armature gets a body: the skinned SMPL mesh from ``smpl_model_path`` (the user's
+    SMPL file), else a limb-prism proxy (``body=False``: none).
     The scene's frame range is set to cover the motion, resampled to the scene's fps.
     """
     if threading.current_thread() is not threading.main_thread():
@@ -53,8 +55,9 @@ def apply_motion(scene: bpy.types.Scene, motion, *, seed: int | None, skeleton=N
             skeleton = sk.load_smpl_skeleton(smpl_model_path) if smpl_model_path else sk.default_skeleton()
         ob = build_smpl_armature(scene, skeleton, name=ARMATURE_NAME)
         if smpl_model_path:
-            from .armature import add_smpl_mesh_from_file
             add_smpl_mesh_from_file(ob, smpl_model_path)
+        elif body:
+            add_proxy_body(ob)
     skeleton = skeleton_of(ob)
 
     start = scene.frame_start if frame_start is None else int(frame_start)

@@ -16,13 +16,13 @@ import bpy
 import numpy as np
 from mathutils import Vector
 
-from .armature import find_armature
+from .armature import HEAD_TOP, find_armature
 from .trajectories import COLLECTION, sample_armature_joints
 
 CAMERA_NAME, LIGHT_NAME = "FlowMDM Camera", "FlowMDM Light"
 EEVEE = "BLENDER_EEVEE" if bpy.app.version >= (5, 0, 0) else "BLENDER_EEVEE_NEXT"
 ENGINES = {"WORKBENCH": "BLENDER_WORKBENCH", "EEVEE": EEVEE, "CYCLES": "CYCLES"}
-BODY_MARGIN = 0.35  # metres around the traced joints: head, feet and arms reach past them
+FRAME_MARGIN = 1.15  # distance factor: room around the outermost points
 
 
 def engine_id(engine: str) -> str:
@@ -33,9 +33,9 @@ def engine_id(engine: str) -> str:
     return ENGINES[key]
 
 
-def motion_bounds(scene: bpy.types.Scene) -> tuple[np.ndarray, np.ndarray]:
-    """World bounding box of what should be in view: the trajectories, else the armature over its
-    frames, else every mesh in the scene."""
+def motion_points(scene: bpy.types.Scene) -> np.ndarray:
+    """World points [N,3] that should be in view: the trajectories and the armature's joints over its
+    frames (with the top of the head), else the corners of every mesh in the scene."""
     points = []
     collection = bpy.data.collections.get(COLLECTION)
     if collection is not None:
@@ -48,15 +48,12 @@ def motion_bounds(scene: bpy.types.Scene) -> tuple[np.ndarray, np.ndarray]:
     if armature is not None:
         step = max(1, (scene.frame_end - scene.frame_start) // 8)
         joints = sample_armature_joints(scene, armature, scene.frame_start, scene.frame_end)[::step]
-        points.append(joints.reshape(-1, 3))
+        points += [joints.reshape(-1, 3), joints[:, 15] + [0.0, 0.0, HEAD_TOP]]
     if not points:
         for ob in scene.objects:
             if ob.type == "MESH":
                 points.append(np.array([tuple(ob.matrix_world @ Vector(c)) for c in ob.bound_box]))
-    if not points:
-        return np.full(3, -1.0), np.full(3, 1.0)
-    points = np.concatenate(points)
-    return points.min(0) - BODY_MARGIN, points.max(0) + BODY_MARGIN
+    return np.concatenate(points) if points else np.array([[-1.0, -1.0, 0.0], [1.0, 1.0, 2.0]])
 
 
 def ensure_camera(scene: bpy.types.Scene, resolution) -> bpy.types.Object:
@@ -67,19 +64,24 @@ def ensure_camera(scene: bpy.types.Scene, resolution) -> bpy.types.Object:
     if camera is None:
         camera = bpy.data.objects.new(CAMERA_NAME, bpy.data.cameras.new(CAMERA_NAME))
         scene.collection.objects.link(camera)
-    low, high = motion_bounds(scene)
-    centre, radius = (low + high) / 2, float(np.linalg.norm(high - low) / 2)
+    points = motion_points(scene)
+    centre = (points.min(0) + points.max(0)) / 2
     width, height = resolution
     data = camera.data
-    data.sensor_fit = "AUTO"
-    half_wide = math.atan(data.sensor_width / (2 * data.lens))  # AUTO fits the sensor to the longer side
-    aspect = min(width, height) / max(width, height)
-    half_narrow = math.atan(math.tan(half_wide) * aspect)
-    distance = radius / math.sin(half_narrow)
-    direction = Vector((0.55, -1.0, 0.45)).normalized()
-    camera.location = Vector(centre) + direction * distance
+    data.sensor_fit = "AUTO"  # the sensor width spans the longer side of the image
+    tan_long = data.sensor_width / (2 * data.lens)
+    tan_x, tan_y = (tan_long, tan_long * height / width) if width >= height else (tan_long * width / height, tan_long)
+    forward = -Vector((0.55, -1.0, 0.45)).normalized()  # a 3/4 view from the front right, above
+    rotation = forward.to_track_quat("-Z", "Y")
+    right, up = (np.array(rotation @ Vector(axis)) for axis in ((1, 0, 0), (0, 1, 0)))
+    # Back off along the view axis until every point is inside the frame, with a margin.
+    offsets = points - centre
+    depth = offsets @ np.array(forward)
+    distance = float(np.max(np.maximum(np.abs(offsets @ right) / tan_x, np.abs(offsets @ up) / tan_y) - depth))
+    distance = FRAME_MARGIN * max(distance, 0.5)
+    camera.location = Vector(centre) - forward * distance
     camera.rotation_mode = "QUATERNION"
-    camera.rotation_quaternion = (-direction).to_track_quat("-Z", "Y")
+    camera.rotation_quaternion = rotation
     data.clip_end = max(100.0, 4 * distance)
     scene.camera = camera
     return camera
@@ -104,6 +106,8 @@ def prepare(scene: bpy.types.Scene, engine: str, resolution) -> None:
     shading = scene.display.shading
     shading.light = "STUDIO"
     shading.color_type = "VERTEX"
+    if scene.render.engine == "BLENDER_WORKBENCH":
+        scene.view_settings.view_transform = "Standard"  # the attribute colours as they are
     if scene.render.engine == "CYCLES":
         scene.cycles.samples = min(scene.cycles.samples, 16)
         scene.cycles.device = "CPU"

@@ -22,7 +22,7 @@ MATERIAL = "FlowMDM Jerk"
 ATTRIBUTE = "jerk_color"
 RING = 8
 # (name, joint index in SMPL order, tube radius in metres)
-TRACKS = (("root", 0, 0.014), ("left_hand", 20, 0.010), ("right_hand", 21, 0.010))
+TRACKS = (("root", 0, 0.02), ("left_hand", 20, 0.015), ("right_hand", 21, 0.015))
 TRANSITION_WINDOW = 30  # frames around each boundary (Babel's transition length, 1 s at 30 fps)
 
 

@@ -1,0 +1,72 @@
+"""Headless renders of an applied motion show the jerk-coloured trajectories."""
+import bpy
+import numpy as np
+import pytest
+
+from flowmdm_blender import apply, render
+from test_blender_keyframes import synthetic_motion
+
+pytestmark = pytest.mark.blender
+
+
+@pytest.fixture(autouse=True)
+def scene():
+    bpy.ops.wm.read_homefile(use_empty=True)
+    scene = bpy.context.scene
+    scene.render.fps, scene.render.fps_base = 30, 1.0
+    yield scene
+
+
+def _pixels(path):
+    image = bpy.data.images.load(str(path))
+    try:
+        width, height = image.size
+        rgba = np.empty(width * height * 4, dtype=np.float32)
+        image.pixels.foreach_get(rgba)
+        return rgba.reshape(height, width, 4)
+    finally:
+        bpy.data.images.remove(image)
+
+
+def _hue_fractions(rgb):
+    r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
+    return {"blue": np.mean((b > r + 0.15) & (b > g + 0.1)),
+            "green": np.mean((g > r + 0.15) & (g > b + 0.15)),
+            "purple": np.mean((r > g + 0.15) & (b > g + 0.15))}
+
+
+def test_engine_ids_follow_the_blender_version():
+    assert render.engine_id("workbench") == "BLENDER_WORKBENCH"
+    assert render.engine_id("EEVEE") == ("BLENDER_EEVEE" if bpy.app.version >= (5, 0, 0) else "BLENDER_EEVEE_NEXT")
+    assert render.engine_id("BLENDER_EEVEE_NEXT") == render.engine_id("EEVEE")
+    with pytest.raises(ValueError, match="Unknown render engine"):
+        render.engine_id("POVRAY")
+
+
+def test_workbench_preview_is_not_blank_and_shows_the_trajectory_hues(scene, tmp_path):
+    apply.apply_motion(scene, synthetic_motion(frames=90, seed=21), seed=0, frame_start=1)
+    path = render.render_preview(scene, tmp_path / "preview.png", resolution=(320, 180))
+    rgb = _pixels(path)[..., :3]
+    assert rgb.shape == (180, 320, 3)
+    assert rgb.std() > 0.02
+    fractions = _hue_fractions(rgb)
+    assert all(f > 0.001 for f in fractions.values()), fractions
+    assert scene.camera is not None and scene.camera.name == render.CAMERA_NAME
+
+
+def test_a_users_camera_is_kept(scene, tmp_path):
+    apply.apply_motion(scene, synthetic_motion(frames=30), seed=0)
+    camera = bpy.data.objects.new("Mine", bpy.data.cameras.new("Mine"))
+    scene.collection.objects.link(camera)
+    scene.camera = camera
+    render.prepare(scene, "WORKBENCH", (64, 36))
+    assert scene.camera == camera and render.CAMERA_NAME not in bpy.data.objects
+
+
+def test_animation_writes_a_video_or_frames(scene, tmp_path):
+    apply.apply_motion(scene, synthetic_motion(frames=8), seed=0, frame_start=1)
+    out = render.render_animation(scene, tmp_path / "anim.mp4", resolution=(64, 36))
+    if render.ffmpeg_available():
+        assert out.suffix == ".mp4" and out.stat().st_size > 0
+    else:
+        assert len(list(out.glob("*.png"))) == 8
