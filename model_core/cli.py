@@ -83,7 +83,7 @@ def _one_line_warning(message, category, filename, lineno, line=None):
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    warnings.formatwarning = _one_line_warning
+    default_format, warnings.formatwarning = warnings.formatwarning, _one_line_warning
     try:
         run_compose(args)
     except KeyboardInterrupt:
@@ -94,4 +94,6 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print(f"error: {error}", file=sys.stderr)
         return 2
+    finally:
+        warnings.formatwarning = default_format
     return 0

@@ -133,8 +133,11 @@ def chain_schedule(steps: int, sampler: str, num_timesteps: int) -> diffusion.Sc
     return diffusion.official_schedule(steps, num_timesteps)
 
 
+@torch.no_grad()
 def _encode_texts(model, texts: list[str], device: torch.device) -> torch.Tensor:
     """[1, S, clip_dim]; each distinct text is encoded once."""
+    if model.text_encoder is None:
+        raise ValueError("the model has no text encoder attached; load it with load_model(path)")
     unique = list(dict.fromkeys(texts))
     encoded = model.text_encoder.encode(unique)
     rows = [unique.index(text) for text in texts]

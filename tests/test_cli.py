@@ -1,0 +1,101 @@
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from model_factory import tiny_model, write_own_checkpoint
+from model_core import cli
+from model_core.codecs import BabelCodec
+from model_core.text import LearnedTextConfig, LearnedTextEncoder
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    path = tmp_path_factory.mktemp("ckpt") / "tiny.pt"
+    model = tiny_model(seed=0)
+    model.text_encoder = LearnedTextEncoder(LearnedTextConfig(dim=32, layers=1, heads=2, ff_size=64))
+    model.codec = BabelCodec.bundled()
+    write_own_checkpoint(path, model)
+    return path
+
+
+def _timeline(folder, lengths=(40, 32), **extra):
+    path = folder / "timeline.json"
+    path.write_text(json.dumps({"text": ["walk forward", "turn left"], "lengths": list(lengths), **extra}))
+    return path
+
+
+def _run(*args):
+    env = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1")
+    return subprocess.run([sys.executable, "-m", "model_core", *map(str, args)], cwd=ROOT, env=env,
+                          capture_output=True, text=True, timeout=300)
+
+
+def test_compose_end_to_end_in_a_subprocess(tmp_path, checkpoint):
+    out = tmp_path / "sub" / "motion.npz"
+    result = _run("compose", _timeline(tmp_path), "--out", out, "--checkpoint", checkpoint,
+                  "--steps", 3, "--seed", 5, "--precision", "fp32")
+    assert result.returncode == 0, result.stderr
+    assert "wrote" in result.stdout and "72 frames" in result.stdout
+    assert "3/3" in result.stderr  # the tqdm bar reached the last step
+    with np.load(out) as data:
+        assert data["joints"].shape == (72, 22, 3) and data["rotations"].shape == (72, 22, 3, 3)
+        assert data["translation"].shape == (72, 3)
+        assert list(data["lengths"]) == [40, 32] and list(data["texts"]) == ["walk forward", "turn left"]
+        assert float(data["fps"]) == 30.0 and np.isfinite(data["joints"]).all()
+
+
+def test_errors_are_one_line_with_exit_code_2_in_a_subprocess(tmp_path):
+    broken = tmp_path / "broken.pt"
+    broken.write_bytes(b"not a checkpoint")
+    result = _run("compose", _timeline(tmp_path), "--out", tmp_path / "m.npz", "--checkpoint", broken)
+    assert result.returncode == 2
+    assert "Traceback" not in result.stderr
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: ")
+
+
+def test_same_seed_gives_the_same_file_and_fps_is_converted(tmp_path, checkpoint, capsys):
+    outs = []
+    for name, timeline in (("a", _timeline(tmp_path)), ("b", _timeline(tmp_path))):
+        outs.append(tmp_path / f"{name}.npz")
+        assert cli.main(["compose", str(timeline), "--out", str(outs[-1]), "--checkpoint", str(checkpoint),
+                         "--steps", "2", "--seed", "9"]) == 0
+    with np.load(outs[0]) as a, np.load(outs[1]) as b:
+        assert np.array_equal(a["joints"], b["joints"])
+
+    at_60fps = _timeline(tmp_path, lengths=(80, 64), fps=60)
+    assert cli.main(["compose", str(at_60fps), "--out", str(tmp_path / "c.npz"), "--checkpoint",
+                     str(checkpoint), "--steps", "1"]) == 0
+    assert "converted to the model's 30 fps" in capsys.readouterr().err
+    with np.load(tmp_path / "c.npz") as data:
+        assert list(data["lengths"]) == [40, 32]
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--steps", "0"], "steps must be a whole number from 1 to"),
+    (["--device", "gpu7"], "unknown device 'gpu7'"),
+])
+def test_bad_options_print_one_clear_line(tmp_path, checkpoint, capsys, args, message):
+    code = cli.main(["compose", str(_timeline(tmp_path)), "--out", str(tmp_path / "m.npz"),
+                     "--checkpoint", str(checkpoint), *args])
+    err = capsys.readouterr().err
+    assert code == 2 and message in err and "Traceback" not in err
+
+
+def test_bad_timeline_and_missing_demo_model(tmp_path, capsys, monkeypatch):
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"text": ["walk", "run"], "lengths": [40]}))
+    assert cli.main(["compose", str(bad), "--out", str(tmp_path / "m.npz")]) == 2
+    assert "'text' has 2 entries but 'lengths' has 1" in capsys.readouterr().err
+
+    monkeypatch.setattr(cli, "DEMO_CHECKPOINT", tmp_path / "absent" / "demo_model.pt")
+    assert cli.main(["compose", str(_timeline(tmp_path)), "--out", str(tmp_path / "m.npz")]) == 2
+    err = capsys.readouterr().err
+    assert "bundled demo model is missing" in err and "--checkpoint PATH" in err
