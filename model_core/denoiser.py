@@ -223,7 +223,7 @@ class FlowMDM(nn.Module):
         if T > cfg.max_total_frames:
             raise ValueError(f"{T} frames exceed the supported maximum of {cfg.max_total_frames} frames; "
                              f"split the timeline into shorter compositions")
-        if t.shape != (B,) or t.dtype in (torch.float16, torch.bfloat16, torch.float32, torch.float64):
+        if t.shape != (B,) or t.dtype.is_floating_point or t.dtype.is_complex or t.dtype == torch.bool:
             raise ValueError(f"t must be an integer tensor of shape [B]={B}, got {t.dtype} {tuple(t.shape)}")
         if bool(((t < 0) | (t >= TIMESTEP_TABLE_ROWS)).any()):
             raise ValueError(f"t must lie in [0, {TIMESTEP_TABLE_ROWS - 1}], got {t.tolist()}")
