@@ -169,3 +169,37 @@ def test_switching_to_a_foreign_action_is_refused(scene):
     apply.apply_motion(scene, synthetic_motion(frames=20), seed=0, show_trajectories=False)
     with pytest.raises(ValueError, match="not a take"):
         takes.set_active_take(scene.objects["FlowMDM SMPL"], bpy.data.actions.new("unrelated"))
+
+
+def test_humanml_joints_are_keyed_through_inverse_kinematics(scene):
+    scene.render.fps = 20
+    motion = synthetic_motion(frames=40, seed=8, fps=20.0)
+    joints = fk(motion)[:, :22]
+    motion.rotations = motion.translation = None  # HumanML3D gives joint positions only
+    motion.joints, motion.dataset = joints.astype(np.float32), "humanml"
+    apply.apply_motion(scene, motion, seed=0, frame_start=1, show_trajectories=False)
+    ob = scene.objects["FlowMDM SMPL"]
+    for t in (0, 13, 39):
+        np.testing.assert_allclose(world_heads(scene, ob, 1 + t)[:22], joints[t], atol=1e-3)
+
+
+def test_a_motion_composed_by_a_tiny_model_is_keyed_and_posed_as_its_joints(scene):
+    from model_core.codecs import BabelCodec
+    from model_core.compose import compose
+    from model_core.text import LearnedTextConfig, LearnedTextEncoder
+    from model_factory import tiny_model
+
+    model = tiny_model(seed=0)
+    torch.manual_seed(0)
+    model.text_encoder = LearnedTextEncoder(LearnedTextConfig(dim=32, layers=1, heads=2, ff_size=64)).eval()
+    model.codec = BabelCodec.bundled()
+    motion = compose(model, [("walk forward", 32), ("wave the right hand", 30)], steps=2, seed=1, precision="fp32")
+    info = apply.apply_motion(scene, motion, seed=1, frame_start=1)
+    ob = scene.objects["FlowMDM SMPL"]
+    assert (info.frame_start, info.frame_end) == (1, len(motion.joints))
+    frames, _ = action_compat.read_keys(action_compat.find_fcurve(
+        ob.animation_data.action, 'pose.bones["left_wrist"].rotation_quaternion', 0, ob))
+    np.testing.assert_array_equal(frames, np.arange(1, len(motion.joints) + 1))
+    for t in (0, 31, len(motion.joints) - 1):
+        np.testing.assert_allclose(world_heads(scene, ob, 1 + t)[:22], motion.joints[t], atol=1e-4)
+    assert [m.frame for m in sorted(scene.timeline_markers, key=lambda m: m.frame)] == [1, 33]
