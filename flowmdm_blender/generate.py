@@ -9,11 +9,10 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Callable
 
 from . import jobs, model_cache
-from .engine import model_core, submodule
+from .engine import submodule
 from .strips import Strip, TrainedRange, has_errors, model_segments, validate
 
 # preference enum → the dataset whose trained range applies before a model is loaded
@@ -44,7 +43,7 @@ class GenerationRequest:
 
 def bundled_checkpoint() -> str:
     """The demo model shipped inside model_core (the default when nothing else is chosen)."""
-    return str(Path(model_core.__file__).resolve().parent / "data" / "demo_model.pt")
+    return str(submodule("demo").DEMO_CHECKPOINT)
 
 
 def settings_from_preferences(prefs) -> Settings:
