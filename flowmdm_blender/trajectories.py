@@ -27,19 +27,27 @@ TRANSITION_WINDOW = 30  # frames around each boundary (Babel's transition length
 
 
 def _frames_along(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Normals and binormals [T,3] along a polyline, parallel-transported so the tube does not twist."""
+    """Normals and binormals [T,3] along a polyline, parallel-transported so the tube does not twist.
+
+    The transport is sequential, so it runs on plain floats (numpy per-element calls cost ~20× more).
+    """
     tangents = np.gradient(points, axis=0) if len(points) > 1 else np.zeros_like(points)
+    lengths = np.linalg.norm(tangents, axis=1)
     normals, binormals = np.empty_like(points), np.empty_like(points)
-    previous_t, previous_n = np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0])
-    for i, t in enumerate(tangents):
-        length = np.linalg.norm(t)
-        t = t / length if length > 1e-9 else previous_t  # standing still: keep the last direction
-        n = previous_n - np.dot(previous_n, t) * t
-        if np.linalg.norm(n) < 1e-6:  # the old normal is along the tangent: pick any perpendicular
-            n = np.cross(t, [0.0, 1.0, 0.0] if abs(t[1]) < 0.9 else [1.0, 0.0, 0.0])
-        n /= np.linalg.norm(n)
-        normals[i], binormals[i] = n, np.cross(t, n)
-        previous_t, previous_n = t, n
+    tx, ty, tz = 0.0, 0.0, 1.0
+    nx, ny, nz = 1.0, 0.0, 0.0
+    for i, ((ax, ay, az), length) in enumerate(zip(tangents.tolist(), lengths.tolist())):
+        if length > 1e-9:  # standing still: keep the last direction
+            tx, ty, tz = ax / length, ay / length, az / length
+        d = nx * tx + ny * ty + nz * tz
+        nx, ny, nz = nx - d * tx, ny - d * ty, nz - d * tz
+        norm = (nx * nx + ny * ny + nz * nz) ** 0.5
+        if norm < 1e-6:  # the old normal is along the tangent: take any perpendicular
+            nx, ny, nz = (ty, -tx, 0.0) if abs(tz) < 0.9 else (0.0, tz, -ty)
+            norm = (nx * nx + ny * ny + nz * nz) ** 0.5
+        nx, ny, nz = nx / norm, ny / norm, nz / norm
+        normals[i] = nx, ny, nz
+        binormals[i] = ty * nz - tz * ny, tz * nx - tx * nz, tx * ny - ty * nx
     return normals, binormals
 
 
@@ -90,7 +98,13 @@ def build_tube(name: str, points: np.ndarray, rgba: np.ndarray, radius: float,
                collection: bpy.types.Collection) -> bpy.types.Object:
     verts, faces = tube_geometry(points, radius)
     mesh = bpy.data.meshes.new(name)
-    mesh.from_pydata(verts.tolist(), [], faces.tolist())
+    mesh.vertices.add(len(verts))
+    mesh.vertices.foreach_set("co", verts.astype(np.float32).ravel())
+    mesh.loops.add(faces.size)
+    mesh.loops.foreach_set("vertex_index", faces.astype(np.int32).ravel())
+    mesh.polygons.add(len(faces))
+    mesh.polygons.foreach_set("loop_start", np.arange(0, faces.size, 4, dtype=np.int32))
+    mesh.update(calc_edges=True)
     colors = mesh.color_attributes.new(ATTRIBUTE, "FLOAT_COLOR", "POINT")
     colors.data.foreach_set("color", np.repeat(rgba, RING, axis=0).astype(np.float32).ravel())
     mesh.color_attributes.active_color = colors
