@@ -162,3 +162,18 @@ def test_babel_layout(tmp_path):
     rotmats, _ = codec.decode(sample.features)
     body = torch.from_numpy(sequence["poses"][30:150, 3:66].reshape(-1, 21, 3)).float()
     torch.testing.assert_close(rotmats[:, 1:], axis_angle_to_matrix(body), atol=1e-4, rtol=0)
+
+
+def test_window_keeps_the_texts_of_the_frames_it_keeps():
+    sample = MotionSample(torch.arange(10.0)[:, None].expand(10, 135), ["a", "b", "c"], [3, 4, 3])
+    part = sample.window(2, 5)
+    assert part.texts == ["a", "b"] and part.lengths == [1, 4]
+    assert part.features[:, 0].tolist() == [2, 3, 4, 5, 6]
+    assert sample.window(7, 3).texts == ["c"]
+
+
+def test_long_samples_are_cut_to_max_frames():
+    data = MotionDataset(structured_dataset().samples, "synthetic", max_frames=12)
+    batch = data.random_batch(8, torch.Generator().manual_seed(0))
+    assert batch.features.shape[1] == 12
+    assert (batch.lengths.sum(dim=1) == 12).all()

@@ -26,6 +26,17 @@ class MotionSample:
             raise ValueError(f"segment lengths {self.lengths} sum to {sum(self.lengths)}, but the motion has "
                              f"{self.features.shape[0]} frames")
 
+    def window(self, start: int, frames: int) -> "MotionSample":
+        """The frames [start, start + frames), keeping each segment's text on the part that remains."""
+        texts, lengths, segment_start = [], [], 0
+        for text, length in zip(self.texts, self.lengths):
+            kept = min(segment_start + length, start + frames) - max(segment_start, start)
+            if kept > 0:
+                texts.append(text)
+                lengths.append(kept)
+            segment_start += length
+        return MotionSample(self.features[start: start + frames], texts, lengths)
+
 
 @dataclass
 class Batch:
@@ -54,13 +65,18 @@ def collate(samples: Sequence[MotionSample]) -> Batch:
 
 
 class MotionDataset:
-    """A list of samples with length-bucketed random batches (similar lengths → little padding)."""
+    """A list of samples with length-bucketed random batches (similar lengths → little padding).
 
-    def __init__(self, samples: Sequence[MotionSample], name: str):
+    Samples longer than `max_frames` are cut to a random window of that many frames each time they are
+    drawn: the cost of a step stays bounded and long chains still teach every transition they contain.
+    """
+
+    def __init__(self, samples: Sequence[MotionSample], name: str, max_frames: int | None = None):
         if not samples:
             raise ValueError(f"the {name} dataset holds no usable samples")
         self.samples = list(samples)
         self.name = name
+        self.max_frames = max_frames
         self._by_length = sorted(range(len(self.samples)), key=lambda i: self.samples[i].features.shape[0])
 
     def __len__(self) -> int:
@@ -76,4 +92,13 @@ class MotionDataset:
         window = min(n, 4 * batch_size)
         start = int(torch.randint(0, n - window + 1, (1,), generator=generator))
         picks = torch.randint(start, start + window, (batch_size,), generator=generator)
-        return collate([self.samples[self._by_length[int(i)]] for i in picks])
+        chosen = [self.samples[self._by_length[int(i)]] for i in picks]
+        if self.max_frames is not None:
+            chosen = [self._random_window(s, generator) for s in chosen]
+        return collate(chosen)
+
+    def _random_window(self, sample: MotionSample, generator: torch.Generator) -> MotionSample:
+        excess = sample.features.shape[0] - self.max_frames
+        if excess <= 0:
+            return sample
+        return sample.window(int(torch.randint(0, excess + 1, (1,), generator=generator)), self.max_frames)
