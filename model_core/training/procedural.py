@@ -11,12 +11,16 @@ from .data import MotionDataset, MotionSample
 STD_FLOOR = 1e-2
 
 
-def procedural_dataset(seed: int, n_sequences: int) -> tuple[MotionDataset, BabelCodec]:
-    """(dataset of normalised samples, the codec holding the corpus statistics) — deterministic per seed."""
+def procedural_dataset(seed: int, n_sequences: int,
+                       max_frames: int | None = 240) -> tuple[MotionDataset, BabelCodec]:
+    """(dataset of normalised samples, the codec holding the corpus statistics) — deterministic per seed.
+
+    Training draws windows of at most `max_frames` (8 s at 30 fps: two or three actions and their transitions).
+    """
     corpus = build_corpus(seed, n_sequences)
     raw = [features_from_motion(s.rotmats.float(), s.translation.float()) for s in corpus]   # [T, 135] each
     frames = torch.cat(raw)
     codec = BabelCodec.from_stats(frames.mean(dim=0), frames.std(dim=0).clamp_min(STD_FLOOR))
     samples = [MotionSample(codec.normalize(f), list(s.texts), [int(n) for n in s.lengths])
                for f, s in zip(raw, corpus)]
-    return MotionDataset(samples, "procedural"), codec
+    return MotionDataset(samples, "procedural", max_frames), codec
