@@ -186,3 +186,49 @@ def test_overlay_bars_follow_the_view_and_skip_offscreen_strips(flowmdm_extensio
     assert bars == [(0, 20.0, 0), (20.0, 60.0, 1)]
     overlay.draw_strips_overlay()  # background mode: returns before touching the GPU
     assert overlay._shader is None
+
+
+def test_preferences_become_plain_settings(prefs, tiny_checkpoint_path):
+    generate = sys.modules["bl_ext.user_default.flowmdm.flowmdm_blender.generate"]
+    prefs.device, prefs.cuda_index = 'CUDA', 1
+    prefs.override_guidance, prefs.default_guidance = True, 2.0
+    settings = generate.settings_from_preferences(prefs)
+    assert (settings.checkpoint, settings.device, settings.steps) == (tiny_checkpoint_path, "cuda:1", 3)
+    assert settings.guidance == 2.0 and settings.bpe_fraction is None
+    prefs.checkpoint_choice = 'DEMO'
+    demo = generate.settings_from_preferences(prefs)
+    assert demo.checkpoint.endswith("demo_model.pt") and demo.clip_path is None and demo.dataset_hint == "procedural"
+    prefs.device, prefs.override_guidance = 'CPU', False
+
+
+def test_takes_switch_and_the_model_can_be_freed(flowmdm_scene, prefs):
+    model_cache = sys.modules["bl_ext.user_default.flowmdm.flowmdm_blender.model_cache"]
+    set_strips(flowmdm_scene, [("walk forward", 1, 40)])
+    flowmdm_scene.flowmdm.new_seed_each_take = True
+    bpy.ops.flowmdm.generate()
+    bpy.ops.flowmdm.generate()
+    assert flowmdm_scene.flowmdm.seed == 44
+    armature = next(ob for ob in flowmdm_scene.objects if ob.type == 'ARMATURE')
+    assert armature.animation_data.action.name == "FlowMDM take 2 · seed 43"
+    bpy.ops.flowmdm.take_set(action_name="FlowMDM take 1 · seed 42")
+    assert armature.animation_data.action.name == "FlowMDM take 1 · seed 42"
+    with pytest.raises(RuntimeError, match="no take named"):
+        bpy.ops.flowmdm.take_set(action_name="nope")
+
+    assert model_cache.is_loaded()
+    bpy.ops.flowmdm.free_model()
+    assert not model_cache.is_loaded()
+
+
+def test_dependency_install_needs_online_access(flowmdm_extension):
+    deps = sys.modules["bl_ext.user_default.flowmdm.flowmdm_blender.deps"]
+    assert not bpy.app.online_access  # the bpy module starts offline
+    assert deps.missing_modules() == [] and deps.status_line().startswith("Dependencies OK (torch 2.13.0")
+    with pytest.raises(RuntimeError, match="poll"):
+        bpy.ops.flowmdm.install_dependencies()
+    with pytest.raises(PermissionError, match="Online access is off"):
+        deps.install()
+    folder = deps.deps_folder()
+    assert folder.endswith("/flowmdm/deps")
+    command = deps.install_command(folder)
+    assert command[command.index("--target") + 1] == folder and "numpy==1.26.4" in command
