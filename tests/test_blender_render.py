@@ -70,3 +70,11 @@ def test_animation_writes_a_video_or_frames(scene, tmp_path):
         assert out.suffix == ".mp4" and out.stat().st_size > 0
     else:
         assert len(list(out.glob("*.png"))) == 8
+
+
+def test_cycles_shows_the_colours_through_the_material(scene, tmp_path):
+    apply.apply_motion(scene, synthetic_motion(frames=60, seed=22, spin=False), seed=0, frame_start=1)
+    scene.cycles.samples = 4
+    rgb = _pixels(render.render_preview(scene, tmp_path / "cycles.png", engine="CYCLES", resolution=(160, 90)))[..., :3]
+    fractions = _hue_fractions(rgb)
+    assert all(f > 0.001 for f in fractions.values()), fractions
