@@ -232,3 +232,89 @@ def test_dependency_install_needs_online_access(flowmdm_extension):
     assert folder.endswith("/flowmdm/deps")
     command = deps.install_command(folder)
     assert command[command.index("--target") + 1] == folder and "numpy==1.26.4" in command
+
+
+class RecordingLayout:
+    """Stands in for UILayout: checks every property and operator a panel draws exists, records labels."""
+    def __init__(self, log=None):
+        self.log = log if log is not None else {"labels": [], "operators": [], "props": [], "progress": []}
+        self.enabled = self.alert = True
+
+    def _child(self, *args, **kwargs):
+        return RecordingLayout(self.log)
+    row = column = box = split = grid_flow = _child
+
+    def separator(self, *args, **kwargs):
+        pass
+
+    def prop(self, data, name, **kwargs):
+        assert name in data.bl_rna.properties, f"{data} has no property {name!r}"
+        self.log["props"].append(name)
+
+    def label(self, text="", icon='NONE', **kwargs):
+        assert icon in bpy.types.UILayout.bl_rna.functions["label"].parameters["icon"].enum_items.keys(), icon
+        self.log["labels"].append(text)
+
+    def operator(self, idname, **kwargs):
+        category, name = idname.split(".")
+        op = getattr(getattr(bpy.ops, category), name)
+        assert op.get_rna_type() is not None, idname
+        self.log["operators"].append(idname)
+        return type("OperatorProperties", (), {})()
+
+    def template_list(self, list_type, list_id, data, prop, active_data, active_prop, **kwargs):
+        assert hasattr(bpy.types, list_type) and prop in data.bl_rna.properties and active_prop in active_data.bl_rna.properties
+
+    def progress(self, factor=0.0, type='BAR', text=""):
+        self.log["progress"].append((factor, text))
+
+
+def test_panels_draw_existing_properties_and_operators_and_show_validation(flowmdm_scene, prefs):
+    panels = sys.modules["bl_ext.user_default.flowmdm.ui.panels"]
+    scene = flowmdm_scene
+    set_strips(scene, [("walk forward", 1, 60), ("jump", 30, 60), ("wave", 200, 300)])
+    layout = RecordingLayout()
+    panels.draw_strips(layout, bpy.context)
+    labels = layout.log["labels"]
+    assert any("Strip 2 overlaps strip 1 by 31 frames" in text for text in labels)
+    assert any("Strip 3 is too long" in text for text in labels)
+    assert {"flowmdm.strip_add", "flowmdm.strips_pack", "flowmdm.timeline_import", "flowmdm.strips_from_markers"} <= set(layout.log["operators"])
+
+    job = bpy.context.window_manager.flowmdm_job
+    job.running, job.progress, job.status = True, 0.25, "Step 5/20 · 12 s left"
+    layout = RecordingLayout()
+    panels.draw_generate(layout, bpy.context)
+    assert layout.log["progress"] == [(0.25, "Step 5/20 · 12 s left")] and "flowmdm.cancel" in layout.log["operators"]
+    job.running, job.error = False, "Checkpoint not found: '/x.pt'. Choose a model file in the FlowMDM preferences."
+    layout = RecordingLayout()
+    panels.draw_generate(layout, bpy.context)
+    assert "flowmdm.generate" in layout.log["operators"] and "Checkpoint not found: '/x.pt'." in " ".join(layout.log["labels"])
+    job.error = ""
+
+    set_strips(scene, [("walk forward", 1, 40)])
+    bpy.ops.flowmdm.generate()
+    layout = RecordingLayout()
+    panels.draw_takes(layout, bpy.context)
+    assert layout.log["operators"] == ["flowmdm.take_set"]
+    layout = RecordingLayout()
+    panels.draw_jerk(layout, bpy.context)
+    assert layout.log["operators"] == ["flowmdm.trajectories_refresh", "flowmdm.trajectories_toggle"]
+    assert "walk forward" not in " ".join(layout.log["labels"])  # one segment: no transition to measure
+
+
+class PreferencesDrawer:
+    """The preferences' draw() reads `self.layout` and the properties: lend it both."""
+    def __init__(self, prefs, layout):
+        self._prefs, self.layout = prefs, layout
+
+    def __getattr__(self, name):
+        return getattr(self._prefs, name)
+
+
+def test_preferences_draw_model_paths_dependencies_and_free_model(prefs):
+    layout = RecordingLayout()
+    type(prefs).draw(PreferencesDrawer(prefs, layout), bpy.context)
+    assert {"checkpoint_choice", "custom_checkpoint", "clip_path", "device", "default_steps"} <= set(layout.log["props"])
+    assert layout.log["operators"] == ["flowmdm.install_dependencies", "flowmdm.free_model"]
+    assert any(text.startswith("Dependencies OK") for text in layout.log["labels"])
+    assert any("Allow Online Access" in text for text in layout.log["labels"])

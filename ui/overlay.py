@@ -7,7 +7,8 @@ strips with errors (overlaps, empty text) are red.
 import bpy
 
 BAR_HEIGHT = 18
-MARGIN = 2
+BOTTOM = 16  # pixels above the region's bottom edge, clear of the horizontal scrollbar
+MODES = {'TIMELINE', 'DOPESHEET', 'ACTION'}
 COLORS = ((0.95, 0.55, 0.15, 0.55), (0.55, 0.35, 0.85, 0.55))
 ERROR_COLOR = (0.9, 0.15, 0.15, 0.7)
 FONT_ID = 0
@@ -39,10 +40,10 @@ def draw_strips_overlay():
     if bpy.app.background:
         return
     context = bpy.context
-    area, region, scene = context.area, context.region, context.scene
-    if area is None or region is None or scene is None or not scene.flowmdm.show_overlay:
+    space, region, scene = context.space_data, context.region, context.scene
+    if space is None or region is None or scene is None or not scene.flowmdm.show_overlay:
         return
-    if area.ui_type not in {'TIMELINE', 'DOPESHEET'} or not len(scene.flowmdm_strips):
+    if getattr(space, "mode", None) not in MODES or not len(scene.flowmdm_strips):
         return
     import blf
     import gpu
@@ -55,7 +56,7 @@ def draw_strips_overlay():
     view = region.view2d
     shader = _get_shader()
     gpu.state.blend_set('ALPHA')
-    y0, y1 = MARGIN, MARGIN + BAR_HEIGHT
+    y0, y1 = BOTTOM, BOTTOM + BAR_HEIGHT
     bars = bar_rectangles(strips, lambda f: view.view_to_region(f, 0, clip=False)[0], region.width)
     for x0, x1, i in bars:
         quad = ((x0, y0), (x1 - 1, y0), (x0, y1), (x1 - 1, y1))
