@@ -13,18 +13,9 @@ import bpy
 
 from . import keyframes, takes, trajectories
 from .armature import (ARMATURE_NAME, add_proxy_body, add_smpl_mesh_from_file, build_smpl_armature,
-                       find_armature, rest_joints_of)
+                       find_armature, skeleton_of)
 from .engine import submodule
 from .takes import TakeInfo
-
-
-def skeleton_of(ob: bpy.types.Object):
-    """The model_core Skeleton an existing armature was built from."""
-    import torch
-    skeleton = submodule("skeleton")
-    names = tuple(ob["flowmdm_joint_names"])
-    parents = tuple(names.index(ob.data.bones[n].parent.name) if ob.data.bones[n].parent else -1 for n in names)
-    return skeleton.Skeleton(names=names, parents=parents, rest_joints=torch.from_numpy(rest_joints_of(ob)))
 
 
 def show_attribute_colors(screens=None) -> None:

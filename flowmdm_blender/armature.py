@@ -105,6 +105,16 @@ def rest_joints_of(ob: bpy.types.Object) -> np.ndarray:
     return np.asarray(ob["flowmdm_rest_joints"], dtype=np.float64).reshape(-1, 3)
 
 
+def skeleton_of(ob: bpy.types.Object):
+    """The model_core Skeleton an existing armature was built from."""
+    import torch
+    names = tuple(ob["flowmdm_joint_names"])
+    bones = ob.data.bones
+    parents = tuple(names.index(bones[n].parent.name) if bones[n].parent else -1 for n in names)
+    return submodule("skeleton").Skeleton(names=names, parents=parents,
+                                          rest_joints=torch.from_numpy(rest_joints_of(ob)))
+
+
 def find_armature(scene: bpy.types.Scene, name: str = ARMATURE_NAME) -> bpy.types.Object | None:
     ob = scene.objects.get(name)
     return ob if ob is not None and ob.type == "ARMATURE" and "flowmdm_rest_joints" in ob else None
@@ -184,7 +194,7 @@ def add_proxy_body(armature: bpy.types.Object, name: str = PROXY_NAME) -> bpy.ty
     character when the user has no SMPL model file."""
     rest = rest_joints_of(armature)
     names = list(armature["flowmdm_joint_names"])
-    parents = [names.index(armature.data.bones[n].parent.name) if armature.data.bones[n].parent else -1 for n in names]
+    parents = skeleton_of(armature).parents
     pieces = []  # (bone index, start, end, radius)
     for j, p in enumerate(parents):
         length = np.linalg.norm(rest[j] - rest[p]) if p >= 0 else 0.0

@@ -17,7 +17,7 @@ import numpy as np
 from mathutils import Vector
 
 from .armature import HEAD_TOP, find_armature
-from .trajectories import COLLECTION, sample_armature_joints
+from .trajectories import COLLECTION, armature_joints
 
 CAMERA_NAME, LIGHT_NAME = "FlowMDM Camera", "FlowMDM Light"
 EEVEE = "BLENDER_EEVEE" if bpy.app.version >= (5, 0, 0) else "BLENDER_EEVEE_NEXT"
@@ -46,8 +46,7 @@ def motion_points(scene: bpy.types.Scene) -> np.ndarray:
             points.append(co.reshape(-1, 3) @ mw[:3, :3].T + mw[:3, 3])
     armature = find_armature(scene)
     if armature is not None:
-        step = max(1, (scene.frame_end - scene.frame_start) // 8)
-        joints = sample_armature_joints(scene, armature, scene.frame_start, scene.frame_end)[::step]
+        joints = armature_joints(armature, scene.frame_start, scene.frame_end)
         points += [joints.reshape(-1, 3), joints[:, 15] + [0.0, 0.0, HEAD_TOP]]
     if not points:
         for ob in scene.objects:

@@ -13,7 +13,8 @@ import json
 import bpy
 import numpy as np
 
-from .armature import _np
+from . import action_compat
+from .armature import _np, skeleton_of
 from .engine import submodule
 from .jerk_colors import BASE_COLORS, jerk_colors
 
@@ -150,19 +151,35 @@ def build_trajectories(scene: bpy.types.Scene, joints: np.ndarray) -> list[bpy.t
             for k, (name, joint, radius) in enumerate(TRACKS)]
 
 
-def sample_armature_joints(scene: bpy.types.Scene, ob: bpy.types.Object, frame_start: int,
-                           frame_end: int) -> np.ndarray:
-    """World positions [K, J, 3] of the armature's bone heads at every frame (what the viewport shows)."""
+def armature_joints(ob: bpy.types.Object, frame_start: int, frame_end: int) -> np.ndarray:
+    """World positions [K, J, 3] of the armature's joints at every frame, as its active action keys
+    them: the F-curves evaluated per frame, then model_core FK (much faster than ``frame_set``,
+    which also re-evaluates the skinned body every frame)."""
+    import torch
     names = list(ob["flowmdm_joint_names"])
-    current = scene.frame_current
-    joints = []
-    for frame in range(frame_start, frame_end + 1):
-        scene.frame_set(frame)
-        mw = np.array(ob.matrix_world)
-        heads = np.array([tuple(ob.pose.bones[n].head) for n in names])
-        joints.append(heads @ mw[:3, :3].T + mw[:3, 3])
-    scene.frame_set(current)
-    return np.asarray(joints)
+    action = ob.animation_data.action if ob.animation_data is not None else None
+    frames = np.arange(frame_start, frame_end + 1, dtype=np.float64)
+    quats = np.tile([1.0, 0.0, 0.0, 0.0], (len(frames), len(names), 1))
+    location = np.zeros((len(frames), 3))
+
+    def curve(path, index):
+        fcurve = action_compat.find_fcurve(action, path, index, ob) if action is not None else None
+        return None if fcurve is None else np.array([fcurve.evaluate(f) for f in frames])
+
+    for j, name in enumerate(names):
+        for c in range(4):
+            values = curve(f'pose.bones["{name}"].rotation_quaternion', c)
+            if values is not None:
+                quats[:, j, c] = values
+    for c in range(3):
+        values = curve(f'pose.bones["{names[0]}"].location', c)
+        if values is not None:
+            location[:, c] = values
+    rotmats = submodule("rotations").quaternion_to_matrix(torch.from_numpy(quats))
+    # Armature space = FK with the pose bones' own rotations and the pelvis location as translation.
+    local = submodule("skeleton").forward_kinematics(skeleton_of(ob), rotmats, torch.from_numpy(location)).numpy()
+    mw = np.array(ob.matrix_world)
+    return local @ mw[:3, :3].T + mw[:3, 3]
 
 
 def refresh_trajectories(source, scene: bpy.types.Scene | None = None) -> list[bpy.types.Object]:
@@ -175,7 +192,7 @@ def refresh_trajectories(source, scene: bpy.types.Scene | None = None) -> list[b
             remove_trajectories()
             return []
         start, end = (int(round(f)) for f in ad.action.frame_range)
-        source = sample_armature_joints(scene, source, start, end)
+        source = armature_joints(source, start, end)
     return build_trajectories(scene, source)
 
 

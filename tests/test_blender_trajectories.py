@@ -122,3 +122,15 @@ def test_transition_metrics_per_boundary_are_stored_for_the_panel(scene):
     assert len(trajectories.read_transition_metrics(ob)) == 1
     takes.set_active_take(ob, bpy.data.actions[first])
     assert json.loads(ob["flowmdm_transitions"]) == stored
+
+
+def test_refresh_follows_the_armature_where_the_user_moved_it(scene):
+    motion = synthetic_motion(frames=30, seed=15)
+    apply.apply_motion(scene, motion, seed=0, frame_start=1)
+    ob = scene.objects["FlowMDM SMPL"]
+    ob.location = (1.0, -2.0, 0.5)
+    bpy.context.view_layer.update()
+    trajectories.refresh_trajectories(ob, scene)
+    root = bpy.data.collections["FlowMDM Trajectories"].objects["FlowMDM root trajectory"]
+    centres = np.array([tuple(v.co) for v in root.data.vertices]).reshape(-1, trajectories.RING, 3).mean(1)
+    np.testing.assert_allclose(centres, motion.joints[:, 0] + [1.0, -2.0, 0.5], atol=1e-4)
