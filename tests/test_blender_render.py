@@ -78,3 +78,12 @@ def test_cycles_shows_the_colours_through_the_material(scene, tmp_path):
     rgb = _pixels(render.render_preview(scene, tmp_path / "cycles.png", engine="CYCLES", resolution=(160, 90)))[..., :3]
     fractions = _hue_fractions(rgb)
     assert all(f > 0.001 for f in fractions.values()), fractions
+
+
+def test_without_ffmpeg_the_animation_falls_back_to_png_frames(scene, tmp_path, monkeypatch):
+    apply.apply_motion(scene, synthetic_motion(frames=5), seed=0, frame_start=1)
+    monkeypatch.setattr(render, "ffmpeg_available", lambda: False)
+    with pytest.warns(RuntimeWarning, match="no FFmpeg"):
+        out = render.render_animation(scene, tmp_path / "anim.mp4", resolution=(64, 36))
+    assert out == tmp_path / "anim_frames"
+    assert sorted(p.name for p in out.glob("*.png")) == [f"{i:04d}.png" for i in range(1, 6)]
