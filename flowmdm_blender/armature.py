@@ -21,7 +21,7 @@ TAIL_MIN, TAIL_MAX, LEAF_TAIL = 0.03, 0.25, 0.06
 RX90 = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 
 
-def _np(x) -> np.ndarray:
+def as_numpy(x) -> np.ndarray:
     """A float64 numpy copy of a numpy array or torch tensor."""
     if hasattr(x, "detach"):
         x = x.detach().cpu().numpy()
@@ -63,7 +63,7 @@ def build_smpl_armature(where, skeleton=None, name: str = ARMATURE_NAME) -> bpy.
     ``where`` must be reachable from the active view layer: bones can only be made in edit mode.
     """
     sk = skeleton if skeleton is not None else submodule("skeleton").default_skeleton()
-    rest = _np(sk.rest_joints)
+    rest = as_numpy(sk.rest_joints)
     names, parents = list(sk.names), [int(p) for p in sk.parents]
     data = bpy.data.armatures.new(name)
     ob = bpy.data.objects.new(name, data)
@@ -149,7 +149,7 @@ def add_smpl_mesh(armature: bpy.types.Object, smpl_model: dict, name: str = "Flo
     missing = [key for key in ("v_template", "f", "weights") if key not in smpl_model]
     if missing:
         raise ValueError(f"The SMPL model has no {missing}: a body mesh needs faces and skinning weights")
-    verts = _np(smpl_model["v_template"])
+    verts = as_numpy(smpl_model["v_template"])
     faces = np.asarray(smpl_model["f"], dtype=np.int64)
     weights = smpl_bone_weights(smpl_model["weights"])
     mesh = bpy.data.meshes.new(name)

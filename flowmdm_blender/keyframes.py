@@ -13,7 +13,7 @@ import bpy
 import numpy as np
 
 from . import action_compat
-from .armature import PELVIS_CORRECTION, _np, pelvis_location, rest_joints_of
+from .armature import PELVIS_CORRECTION, as_numpy, pelvis_location, rest_joints_of
 from .engine import submodule
 
 BODY_JOINTS = 22
@@ -43,11 +43,11 @@ def motion_rotations(motion, skeleton) -> tuple[np.ndarray, np.ndarray]:
     """Local rotations [T,22,3,3] and root translation [T,3]: the model's own, or IK of its joints
     (HumanML3D gives joint positions only)."""
     if motion.rotations is not None and motion.translation is not None:
-        return _np(motion.rotations)[:, :BODY_JOINTS], _np(motion.translation)
+        return as_numpy(motion.rotations)[:, :BODY_JOINTS], as_numpy(motion.translation)
     import torch
     rotmats, translation = submodule("skeleton").inverse_kinematics(
-        skeleton, torch.as_tensor(_np(motion.joints)))
-    return _np(rotmats), _np(translation)
+        skeleton, torch.as_tensor(as_numpy(motion.joints)))
+    return as_numpy(rotmats), as_numpy(translation)
 
 
 def resample_times(n_model_frames: int, model_fps: float, target_fps: float) -> np.ndarray:
@@ -138,7 +138,7 @@ def frame_jerk(motion, sampled: SampledMotion) -> np.ndarray:
     """Per-scene-frame jerk: max over the body joints of model_core's per-joint jerk (model fps units,
     as Peak Jerk), linearly resampled to the scene frames."""
     import torch
-    jerk = _np(submodule("metrics").per_joint_jerk(torch.as_tensor(_np(motion.joints))))  # [T, J]
+    jerk = as_numpy(submodule("metrics").per_joint_jerk(torch.as_tensor(as_numpy(motion.joints))))  # [T, J]
     return lerp_series(jerk.max(axis=1), sampled.times)
 
 

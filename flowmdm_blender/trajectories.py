@@ -14,7 +14,7 @@ import bpy
 import numpy as np
 
 from . import action_compat
-from .armature import _np, skeleton_of
+from .armature import as_numpy, skeleton_of
 from .engine import submodule
 from .jerk_colors import BASE_COLORS, jerk_colors
 
@@ -135,13 +135,13 @@ def trajectory_jerk(joints: np.ndarray) -> np.ndarray:
     """model_core's per-frame jerk [K, 3] of the traced joints (root, left wrist, right wrist)."""
     import torch
     traced = joints[:, [joint for _, joint, _ in TRACKS]]
-    return _np(submodule("metrics").per_joint_jerk(torch.as_tensor(traced)))
+    return as_numpy(submodule("metrics").per_joint_jerk(torch.as_tensor(traced)))
 
 
 def build_trajectories(scene: bpy.types.Scene, joints: np.ndarray) -> list[bpy.types.Object]:
     """Replace the trajectories with new ones for ``joints`` [K, ≥22, 3] (Z-up world, one per scene frame)."""
     remove_trajectories()
-    joints = _np(joints)
+    joints = as_numpy(joints)
     if len(joints) < 2:
         return []
     jerk = trajectory_jerk(joints)
@@ -202,7 +202,7 @@ def transition_metrics(motion, window: int = TRANSITION_WINDOW, frame_start: int
     (FlowMDM §6.2: window [m − L//2, m + L − L//2), clipped to the motion), at the model's fps."""
     import torch
     metrics = submodule("metrics")
-    joints = torch.as_tensor(_np(motion.joints)[:, :22])
+    joints = torch.as_tensor(as_numpy(motion.joints)[:, :22])
     reference = metrics.JERK_REFERENCE["humanml" if motion.dataset == "humanml" else "babel"]
     results = []
     for i, boundary in enumerate(int(b) for b in motion.boundaries):

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from flowmdm_blender import action_compat, apply, keyframes, takes
+from flowmdm_blender import action_compat, apply, takes
 from model_core import metrics, rotations, skeleton as sk
 from model_core.compose import Motion
 
