@@ -28,6 +28,7 @@ from .precision import resolve_precision
 from .sampler import guided_x0, uses_absolute
 
 SCENARIOS = Path(__file__).resolve().parent / "data" / "scenarios"
+NAIVE_TIMED_ONCE_ABOVE = 4000  # frames
 DEMOS = (("babel", "composition_babel.json", 100), ("humanml", "composition_humanml.json", 150))
 
 
@@ -107,7 +108,7 @@ def efficient_step(demo: Demo, t: torch.Tensor, absolute: bool, precision: str) 
 
 
 def time_step(step, repeats: int, warmup: bool) -> tuple[float, torch.Tensor, int]:
-    """Median seconds of `repeats` calls, the last output and the peak RSS growth of the first."""
+    """Fastest of `repeats` calls (the least disturbed by other processes), the output, peak RSS growth."""
     with torch.inference_mode():
         if warmup:
             step()
@@ -118,7 +119,7 @@ def time_step(step, repeats: int, warmup: bool) -> tuple[float, torch.Tensor, in
                 out = step()
                 times.append(time.perf_counter() - start)
             growth = max(growth, rss.growth)
-    return sorted(times)[len(times) // 2], out, growth
+    return min(times), out, growth
 
 
 def chain_seconds(step_seconds: dict[bool, float], steps: int, fraction: float) -> float:
@@ -128,7 +129,11 @@ def chain_seconds(step_seconds: dict[bool, float], steps: int, fraction: float) 
     return n_absolute * step_seconds[True] + (steps - n_absolute) * step_seconds[False]
 
 
-VARIANTS = ("efficient fp32", "efficient auto", "efficient bf16", "efficient fp16", "naive fp32")
+def variants() -> list[str]:
+    """fp32, auto, each other reduced precision not already covered by auto, and the naive baseline."""
+    auto = resolve_precision("auto", "cpu").name
+    others = [f"efficient {p}" for p in ("bf16", "fp16") if p != auto]
+    return ["efficient fp32", "efficient auto", *others, "naive fp32"]
 
 
 def variant_step(demo: Demo, variant: str, t: torch.Tensor, absolute: bool) -> torch.Tensor:
@@ -137,7 +142,12 @@ def variant_step(demo: Demo, variant: str, t: torch.Tensor, absolute: bool) -> t
 
 
 def measure(demo: Demo, variant: str, repeats: int) -> dict:
-    """Step seconds, outputs and peak RSS growth for an absolute (t=900) and a relative (t=500) step."""
+    """Step seconds, outputs and peak RSS growth for an absolute (t=900) and a relative (t=500) step.
+
+    The naive baseline on long timelines (tens of seconds per step) is timed once.
+    """
+    if variant.startswith("naive") and demo.frames > NAIVE_TIMED_ONCE_ABOVE:
+        repeats = 1
     seconds, outputs, growth = {}, {}, 0
     for absolute in (True, False):
         t = torch.tensor([900 if absolute else 500])
@@ -148,15 +158,16 @@ def measure(demo: Demo, variant: str, repeats: int) -> dict:
 
 
 def print_speed_table(demo: Demo, repeats: int) -> None:
-    results = {variant: measure(demo, variant, repeats) for variant in VARIANTS}
+    results = {variant: measure(demo, variant, repeats) for variant in variants()}
     reference = results["efficient fp32"]["outputs"]
     baseline_1000 = chain_seconds(results["naive fp32"]["seconds"], 1000, demo.bpe_fraction)
     for variant, result in results.items():
         deviation = max(float((result["outputs"][a] - reference[a]).abs().max()) for a in (True, False))
-        row = f"{demo.name:<13}{variant:<16}{result['seconds'][True]:>9.3f}{result['seconds'][False]:>9.3f}"
-        for steps in (1000, 50):
+        label = variant.replace("auto", f"auto={resolve_precision('auto', 'cpu').name}")
+        row = f"{demo.name:<13}{label:<18}{result['seconds'][True]:>9.3f}{result['seconds'][False]:>9.3f}"
+        for steps, width in ((1000, 11), (50, 10)):
             total = chain_seconds(result["seconds"], steps, demo.bpe_fraction)
-            row += f"{total / steps:>10.3f}{demo.frames / total:>10.2f}"
+            row += f"{total / steps:>{width}.3f}{demo.frames / total:>10.2f}"
         speedup = baseline_1000 / chain_seconds(result["seconds"], 1000, demo.bpe_fraction)
         row += f"{speedup:>8.2f}x{result['growth'] / 2**20:>9.0f}{deviation:>11.1e}"
         print(row, flush=True)
@@ -182,18 +193,20 @@ def print_memory_scaling(horizon: int = 100) -> None:
 
 def run(quick: bool) -> None:
     _fixed_mmap_threshold()
-    repeats = 1 if quick else 2
+    repeats = 1 if quick else 3
     auto = resolve_precision("auto", "cpu").name
     print(f"FlowMDM sampler benchmark: random weights, official full-size config (latent 512, 8 layers, 4x64 "
           f"heads); {platform.machine()} CPU, {torch.get_num_threads()} torch threads, torch {torch.__version__}, "
           f"auto precision = {auto}")
-    print(f"Each row times {repeats} guided step(s) of each kind (APE = absolute step with the segment mask, "
-          f"t=900; RPE = relative step, t=500) and EXTRAPOLATES to whole chains with the dataset's BPE "
-          f"fraction (1000 steps: official; 50 steps: respaced).")
+    print(f"Load average before the run: {open('/proc/loadavg').read().split()[0]} (timings are wall clock).")
+    print(f"Each row times {repeats} guided step(s) of each kind, keeping the fastest (APE = absolute step "
+          f"with the segment mask, t=900; RPE = relative step, t=500), and EXTRAPOLATES to whole chains "
+          f"with the dataset's BPE fraction (1000 steps: official; 50 steps: respaced). The naive baseline "
+          f"is timed once on timelines over {NAIVE_TIMED_ONCE_ABOVE} frames.")
     print("naive = full TxT masked attention + two unbatched guidance passes (fp32), the baseline; efficient = "
           "banded attention + one batched guidance pass.\n")
-    header = (f"{'timeline':<13}{'variant':<16}{'APE s':>9}{'RPE s':>9}{'1000: s/st':>10}{'frames/s':>10}"
-              f"{'50: s/st':>10}{'frames/s':>10}{'speedup':>9}{'peak MB':>9}{'max|dx0|':>11}")
+    header = (f"{'timeline':<13}{'variant':<18}{'APE s':>9}{'RPE s':>9}{'1000:s/st':>11}{'frames/s':>10}"
+              f"{'50:s/st':>10}{'frames/s':>10}{'speedup':>9}{'peak MB':>9}{'max|dx0|':>11}")
     print(header)
     print("-" * len(header))
     for dataset, timeline, horizon in DEMOS:
@@ -206,7 +219,7 @@ def run(quick: bool) -> None:
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m model_core.bench", description=__doc__.split("\n")[0])
-    parser.add_argument("--quick", action="store_true", help="one timed step per kind instead of two")
+    parser.add_argument("--quick", action="store_true", help="one timed step per kind instead of three")
     parser.add_argument("--threads", type=int, help="torch threads (default: torch's choice)")
     args = parser.parse_args(argv)
     if args.threads:

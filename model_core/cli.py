@@ -9,9 +9,8 @@ import sys
 import warnings
 from pathlib import Path
 
+from .demo import DEMO_CHECKPOINT
 from .timeline import load_timeline
-
-DEMO_CHECKPOINT = Path(__file__).resolve().parent / "data" / "demo_model.pt"
 
 
 def default_checkpoint() -> Path:
@@ -54,7 +53,7 @@ def _model_frames(segments, timeline_fps, model_fps):
 
 
 def run_compose(args: argparse.Namespace) -> None:
-    timeline = load_timeline(args.timeline)  # a bad file fails before torch loads
+    timeline = load_timeline(args.timeline)  # a bad file fails before the model loads
 
     from tqdm import tqdm
 

@@ -171,7 +171,8 @@ def compose(model, segments, steps: int = 50, guidance: float | None = None,
     guidance / bpe_fraction default to the model's (Babel 1.5 / 0.125, HumanML3D 2.5 / 0.06).
     `steps` < diffusion_steps respaces the chain; `sampler` picks ancestral DDPM or DDIM (eta 0).
     `progress(step, total)` runs after every step; `cancel.is_set()` is checked between steps and
-    raises Cancelled. `skeleton` sets the bone lengths of the output joints/rotations.
+    raises Cancelled. `skeleton` sets the bone lengths of the output joints/rotations. A model on
+    another device is moved to `device` (load it there with load_model to avoid the copy).
     """
     config = model.config
     texts, lengths = validate_segments(segments, config)
