@@ -17,7 +17,7 @@ from .features import NearestNeighbourClassifier, motion_features
 from .scenarios import HELD_OUT_CLIP_SEED, LIBRARY_SEED, REAL_SEQUENCE_SEED
 from .transitions import boundaries_of, reference_jerk, smoothness, transition_windows
 
-CLIP_SECONDS = (1.5, 3.0)  # the evaluation's segment durations, so library clips look like the queries
+CLIP_SECONDS = (1.5, 3.0)  # the evaluation's segment durations (or an action's minimum), like the queries
 
 
 def labelled_clips(seed: int, per_action: int) -> tuple[np.ndarray, list[str]]:
@@ -26,7 +26,8 @@ def labelled_clips(seed: int, per_action: int) -> tuple[np.ndarray, list[str]]:
     features, labels = [], []
     for action in ACTIONS:
         for _ in range(per_action):
-            clip = generate_clip(action, rng, duration=float(rng.uniform(*CLIP_SECONDS)))
+            low = max(CLIP_SECONDS[0], ACTIONS[action].min_seconds)
+            clip = generate_clip(action, rng, duration=float(rng.uniform(low, max(low, CLIP_SECONDS[1]))))
             features.append(motion_features(clip.joints.numpy(), FPS))
             labels.append(action)
     return np.stack(features), labels

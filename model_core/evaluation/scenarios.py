@@ -6,6 +6,7 @@ asks for action orders and phrasing combinations the model has not seen together
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,19 +31,26 @@ class Composition:
 
 def phrasings(action: str) -> list[str]:
     """The texts the corpus uses for `action`."""
-    from ..corpus import ACTIONS  # owner "corpus"
+    from ..corpus.actions import ACTIONS  # owner "corpus"
     spec = ACTIONS[action]
     return list(getattr(spec, "phrasings", spec))
 
 
+def minimum_seconds(action: str) -> float:
+    """The shortest duration in which the corpus can show `action` once."""
+    from ..corpus.actions import ACTIONS
+    return float(getattr(ACTIONS[action], "min_seconds", 0.0))
+
+
 def action_names() -> list[str]:
-    from ..corpus import ACTIONS
+    from ..corpus.actions import ACTIONS
     return list(ACTIONS)
 
 
 def held_out_compositions(count: int, seed: int = COMPOSITION_SEED, segments: tuple[int, int] = (6, 10),
                           seconds: tuple[float, float] = (1.5, 3.0), fps: float = 30.0) -> list[Composition]:
-    """`count` compositions; segment counts and durations uniform in the given (inclusive) ranges.
+    """`count` compositions; segment counts and durations uniform in the given (inclusive) ranges
+    (an action's own minimum duration raises the low end: jumping jacks need 2 s).
 
     Actions are dealt from shuffled decks of all actions (a new deck when one runs out), so every
     action appears about equally often, and never twice in a row.
@@ -61,6 +69,9 @@ def held_out_compositions(count: int, seed: int = COMPOSITION_SEED, segments: tu
                 deck += [names[i] for i in rng.permutation(len(names))]
             actions.append(deck.pop(next(i for i, a in enumerate(deck) if actions[-1:] != [a])))
         texts = [str(rng.choice(phrasings(a))) for a in actions]
-        lengths = [int(n) for n in rng.integers(low, high + 1, size=len(actions))]
+        lengths = []
+        for action in actions:  # an action needs at least its own minimum to show one full repetition
+            shortest = max(low, math.ceil(minimum_seconds(action) * fps))
+            lengths.append(int(rng.integers(shortest, max(shortest, high) + 1)))
         compositions.append(Composition(actions, texts, lengths))
     return compositions

@@ -1,0 +1,85 @@
+"""Evaluate a model trained on the procedural corpus on held-out compositions; print a markdown table.
+
+    python -m model_core.evaluate_demo [--checkpoint P] [--compositions N] [--steps 1000 50] [--seed S] [--quick]
+
+For each number of steps, every composition is sampled three ways (BPE at the model's fraction,
+absolute-only, relative-only) and scored for per-segment action accuracy (k-NN among real corpus clips),
+transition smoothness (PJ / AUJ at the boundaries) and foot skating. See model_core/evaluation/.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+from .checkpoint import load_model
+from .demo import DEMO_CHECKPOINT
+from .evaluation.reference import build_reference
+from .evaluation.run import confusion_lines, evaluate, markdown_table, summary_lines
+from .evaluation.scenarios import held_out_compositions
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="python -m model_core.evaluate_demo", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--checkpoint", type=Path, default=DEMO_CHECKPOINT, help="own-format checkpoint (default: "
+                   "the bundled demo model)")
+    p.add_argument("--compositions", type=int, help="held-out compositions (default 8; 2 with --quick)")
+    p.add_argument("--steps", type=int, nargs="+", help="denoising steps to evaluate (default 1000 50; "
+                   "10 5 with --quick)")
+    p.add_argument("--seed", type=int, default=0, help="sampling seed of the first composition")
+    p.add_argument("--library-clips", type=int, help="real clips per action in the classifier library "
+                   "(default 40; 8 with --quick)")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--precision", default="auto", choices=("auto", "fp32", "bf16", "fp16"))
+    p.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+    p.add_argument("--quick", action="store_true", help="a fast smoke run: few compositions, steps and clips")
+    p.add_argument("--markdown", type=Path, help="also write the report to this file")
+    return p.parse_args(argv)
+
+
+def say(message: str) -> None:
+    """Progress goes to stderr, so stdout is only the report."""
+    print(message, file=sys.stderr, flush=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    compositions = args.compositions or (2 if args.quick else 8)
+    steps_list = args.steps or ([10, 5] if args.quick else [1000, 50])
+    per_action = args.library_clips or (8 if args.quick else 40)
+    if compositions < 1 or per_action < 5 or min(steps_list) < 1:
+        raise SystemExit("--compositions and --steps must be at least 1, --library-clips at least 5")
+    if not args.checkpoint.is_file():
+        raise SystemExit(f"checkpoint not found: {args.checkpoint} (train one with `python -m model_core.training "
+                         f"--preset demo --out {args.checkpoint}` or pass --checkpoint)")
+    torch.set_num_threads(args.threads)
+    started = time.perf_counter()
+    model = load_model(args.checkpoint, device=args.device)
+    say("building the real-clip reference ...")
+    reference = build_reference(per_action=per_action, held_out_per_action=3 if args.quick else 10,
+                                sequences=20 if args.quick else 150)
+    scenes = held_out_compositions(compositions, fps=model.config.fps)
+    results = evaluate(model, scenes, reference, steps_list, seed=args.seed, device=args.device,
+                       precision=args.precision, progress=say)
+
+    report = [f"Checkpoint `{args.checkpoint.name}`, precision {args.precision}, seed {args.seed}:", "",
+              markdown_table(results, reference), "", *summary_lines(reference, scenes)]
+    confusions = confusion_lines(results)
+    if confusions:
+        report += ["- Most frequent misrecognitions (asked → recognised):", *["  " + c for c in confusions]]
+    report.append("- Sampling time (s): " + ", ".join(f"{r.steps} steps {r.variant} {r.seconds:.0f}"
+                                                      for r in results)
+                  + f"; total {time.perf_counter() - started:.0f} s.")
+    text = "\n".join(report)
+    print(text)
+    if args.markdown:
+        args.markdown.write_text(text + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
