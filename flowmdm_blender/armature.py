@@ -115,9 +115,17 @@ def skeleton_of(ob: bpy.types.Object):
                                           rest_joints=torch.from_numpy(rest_joints_of(ob)))
 
 
+def is_flowmdm_armature(ob) -> bool:
+    return ob is not None and ob.type == "ARMATURE" and "flowmdm_rest_joints" in ob
+
+
 def find_armature(scene: bpy.types.Scene, name: str = ARMATURE_NAME) -> bpy.types.Object | None:
+    """The scene's FlowMDM armature: the one called ``name``, else any this extension built (the
+    user may have renamed it)."""
     ob = scene.objects.get(name)
-    return ob if ob is not None and ob.type == "ARMATURE" and "flowmdm_rest_joints" in ob else None
+    if is_flowmdm_armature(ob):
+        return ob
+    return next((ob for ob in scene.objects if is_flowmdm_armature(ob)), None)
 
 
 def smpl_bone_weights(weights: np.ndarray) -> np.ndarray:

@@ -203,3 +203,12 @@ def test_a_motion_composed_by_a_tiny_model_is_keyed_and_posed_as_its_joints(scen
     for t in (0, 31, len(motion.joints) - 1):
         np.testing.assert_allclose(world_heads(scene, ob, 1 + t)[:22], motion.joints[t], atol=1e-4)
     assert [m.frame for m in sorted(scene.timeline_markers, key=lambda m: m.frame)] == [1, 33]
+
+
+def test_a_renamed_armature_is_reused(scene):
+    apply.apply_motion(scene, synthetic_motion(frames=20), seed=0, show_trajectories=False)
+    ob = scene.objects["FlowMDM SMPL"]
+    ob.name = "Hero"
+    apply.apply_motion(scene, synthetic_motion(frames=20, seed=1), seed=1, show_trajectories=False)
+    assert [o.name for o in scene.objects if o.type == "ARMATURE"] == ["Hero"]
+    assert len(takes.list_takes(ob)) == 2
