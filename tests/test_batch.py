@@ -1,4 +1,5 @@
 """The headless batch command: planning (pure) and end to end in a subprocess with a tiny model."""
+import importlib
 import json
 import os
 import subprocess
@@ -102,3 +103,22 @@ def test_batch_writes_a_blend_that_reopens_animated(tmp_path, tiny_checkpoint_pa
 
     again = run_batch(timeline, "--out", out, "--checkpoint", tiny_checkpoint_path, "--steps", 2)
     assert again.returncode == 2 and "exists; pass --overwrite" in again.stderr
+
+
+def test_inside_blender_the_installed_extension_runs_the_batch_directly(tmp_path, tiny_checkpoint_path, flowmdm_extension):
+    """What `blender -b --python-expr "...flowmdm_blender import batch; batch.main(argv)"` does."""
+    import bpy
+
+    installed = importlib.import_module("bl_ext.user_default.flowmdm.flowmdm_blender.batch")
+    folder = tmp_path / "timelines"
+    folder.mkdir()
+    write_timeline(folder / "a.json", ("wave the right hand",), (45,))
+    write_timeline(folder / "b.json")
+    try:
+        assert installed.main([str(folder), "--out", str(tmp_path / "out"), "--checkpoint", tiny_checkpoint_path,
+                               "--steps", "2", "--fps", "24"]) == 0
+        scene = bpy.context.scene
+        assert scene.render.fps == 24 and (scene.frame_start, scene.frame_end) == (1, 60)  # b: 75 model frames at 30 fps
+    finally:
+        bpy.ops.wm.read_homefile(use_empty=True)
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["a.blend", "b.blend"]
