@@ -8,7 +8,7 @@
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable
 
 from . import jobs, model_cache
@@ -97,10 +97,8 @@ def snapshot_request(scene, settings: Settings) -> GenerationRequest:
 
 @dataclass
 class Result:
-    motion: object
-    frame_start: int
-    model_fps: float
-    segments: list = field(default_factory=list)
+    motion: object  # model_core.compose.Motion
+    frame_start: int  # scene frame of the first strip
 
 
 def run_request(request: GenerationRequest, progress: Callable[[int, int], None] | None = None, cancel=None) -> Result:
@@ -112,7 +110,7 @@ def run_request(request: GenerationRequest, progress: Callable[[int, int], None]
     motion = submodule("compose").compose(
         model, segments, steps=settings.steps, guidance=settings.guidance, bpe_fraction=settings.bpe_fraction,
         seed=request.seed, device=device, progress=progress, cancel=cancel)
-    return Result(motion=motion, frame_start=frame_start, model_fps=model.config.fps, segments=segments)
+    return Result(motion=motion, frame_start=frame_start)
 
 
 def apply_result(scene, request: GenerationRequest, result: Result):

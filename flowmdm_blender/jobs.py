@@ -74,8 +74,7 @@ class JobRunner:
         try:
             result = self._job(self._progress, self.cancel_event)
         except BaseException as error:  # everything goes back to the main thread, nothing is swallowed
-            if (self._cancelled_error and isinstance(error, self._cancelled_error)) or (
-                    self.cancel_event.is_set() and isinstance(error, KeyboardInterrupt)):
+            if isinstance(error, self._cancelled_error):
                 self.messages.put(Stopped())
             else:
                 self.messages.put(Failed(error, traceback.format_exc()))
