@@ -18,7 +18,7 @@ import torch
 from .checkpoint import load_model
 from .demo import DEMO_CHECKPOINT
 from .evaluation.reference import build_reference
-from .evaluation.run import confusion_lines, evaluate, markdown_table, summary_lines
+from .evaluation.run import confusion_lines, evaluate_variant, markdown_table, summary_lines, variants
 from .evaluation.scenarios import held_out_compositions
 
 
@@ -39,6 +39,18 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--quick", action="store_true", help="a fast smoke run: few compositions, steps and clips")
     p.add_argument("--markdown", type=Path, help="also write the report to this file")
     return p.parse_args(argv)
+
+
+def render(args: argparse.Namespace, results, reference, scenes, started: float) -> str:
+    report = [f"Checkpoint `{args.checkpoint.name}`, precision {args.precision}, seed {args.seed}:", "",
+              markdown_table(results, reference), "", *summary_lines(reference, scenes)]
+    confusions = confusion_lines(results)
+    if confusions:
+        report += ["- Most frequent misrecognitions (asked → recognised):", *["  " + c for c in confusions]]
+    report.append("- Sampling time (s): " + ", ".join(f"{r.steps} steps {r.variant} {r.seconds:.0f}"
+                                                      for r in results)
+                  + f"; total {time.perf_counter() - started:.0f} s.")
+    return "\n".join(report)
 
 
 def say(message: str) -> None:
@@ -63,21 +75,14 @@ def main(argv: list[str] | None = None) -> int:
     reference = build_reference(per_action=per_action, held_out_per_action=3 if args.quick else 10,
                                 sequences=20 if args.quick else 150)
     scenes = held_out_compositions(compositions, fps=model.config.fps)
-    results = evaluate(model, scenes, reference, steps_list, seed=args.seed, device=args.device,
-                       precision=args.precision, progress=say)
-
-    report = [f"Checkpoint `{args.checkpoint.name}`, precision {args.precision}, seed {args.seed}:", "",
-              markdown_table(results, reference), "", *summary_lines(reference, scenes)]
-    confusions = confusion_lines(results)
-    if confusions:
-        report += ["- Most frequent misrecognitions (asked → recognised):", *["  " + c for c in confusions]]
-    report.append("- Sampling time (s): " + ", ".join(f"{r.steps} steps {r.variant} {r.seconds:.0f}"
-                                                      for r in results)
-                  + f"; total {time.perf_counter() - started:.0f} s.")
-    text = "\n".join(report)
-    print(text)
-    if args.markdown:
-        args.markdown.write_text(text + "\n")
+    results = []
+    for steps in steps_list:
+        for name, fraction in variants(model):
+            results.append(evaluate_variant(model, scenes, reference, steps, name, fraction, seed=args.seed,
+                                            device=args.device, precision=args.precision, progress=say))
+            if args.markdown:  # a long run leaves its finished rows behind even if it is stopped
+                args.markdown.write_text(render(args, results, reference, scenes, started) + "\n")
+    print(render(args, results, reference, scenes, started))
     return 0
 
 

@@ -79,14 +79,6 @@ def evaluate_variant(model, compositions: list[Composition], reference: RealRefe
                          float(np.mean(contact)), time.perf_counter() - started, confusions)
 
 
-def evaluate(model, compositions: list[Composition], reference: RealReference, steps_list: list[int],
-             seed: int = 0, device: str = "cpu", precision: str = "auto",
-             progress: Callable[[str], None] | None = None) -> list[VariantResult]:
-    return [evaluate_variant(model, compositions, reference, steps, name, fraction, seed, device, precision,
-                             progress)
-            for steps in steps_list for name, fraction in variants(model)]
-
-
 def markdown_table(results: list[VariantResult], reference: RealReference) -> str:
     """The README table: one row per (steps, variant), the real corpus first."""
     lines = ["| steps | sampling | action accuracy | PJ | AUJ | foot skating (m/s) | foot contact |",
