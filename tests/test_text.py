@@ -179,7 +179,7 @@ def test_clip_file_found_by_env_var_and_cache_folder(text_only_file, tmp_path, m
 def test_foreign_files_are_refused_clearly(tmp_path):
     wrong = tmp_path / "wrong.pt"
     torch.save({"token_embedding.weight": torch.zeros(3, 3)}, wrong)
-    with pytest.raises(ValueError, match="not a CLIP ViT-B/32 file"):
+    with pytest.raises(ValueError, match="wrong.pt' is not a CLIP ViT-B/32 file"):
         ClipTextEncoder(wrong).encode(SHORT)
     garbage = tmp_path / "garbage.bin"
     garbage.write_bytes(b"not a checkpoint")

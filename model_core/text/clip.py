@@ -112,7 +112,7 @@ def read_clip_state_dict(path: Path) -> dict[str, torch.Tensor]:
     """Text-tower tensors from OpenAI's TorchScript `ViT-B-32.pt` or an open_clip state dict.
 
     OpenAI's file is a TorchScript archive (no plain state dict inside); `torch.jit.load` reads it
-    without running Python code. Everything else goes through open_clip's own reader
+    and runs no Python code from it (the TorchScript is compiled, never called: only the tensors are kept). Everything else goes through open_clip's own reader
     (`torch.load(weights_only=True)` or safetensors; `state_dict` / `module.` wrappers undone).
     """
     open_clip = _open_clip()
@@ -137,8 +137,9 @@ def read_clip_state_dict(path: Path) -> dict[str, torch.Tensor]:
     return text
 
 
-def build_text_tower(state: dict[str, torch.Tensor], device: torch.device, quick_gelu: bool = True):
-    """open_clip ViT-B-32 with only the text tower, weights assigned from `state`."""
+def build_text_tower(state: dict[str, torch.Tensor], device: torch.device, quick_gelu: bool = True,
+                     source: str = "this file"):
+    """open_clip ViT-B-32 with only the text tower, weights assigned from `state` (read from `source`)."""
     open_clip = _open_clip()
     half = device.type == "cuda"
     with _offline_and_quiet(), torch.device("meta"):
@@ -148,12 +149,12 @@ def build_text_tower(state: dict[str, torch.Tensor], device: torch.device, quick
     expected = {k for k in model.state_dict() if k not in _NON_TEXT_KEYS}
     missing = sorted(expected - state.keys())
     if missing:
-        raise ValueError(f"This is not a CLIP ViT-B/32 file: {len(missing)} text-tower tensors are missing "
+        raise ValueError(f"{source} is not a CLIP ViT-B/32 file: {len(missing)} text-tower tensors are missing "
                          f"(first: {missing[:3]}).")
     try:
         model.load_state_dict({k: state[k] for k in expected}, strict=False, assign=True)
     except RuntimeError as error:
-        raise ValueError(f"This is not a CLIP ViT-B/32 file: {error}") from error
+        raise ValueError(f"{source} is not a CLIP ViT-B/32 file: {error}") from error
     model.logit_scale = None
     model.logit_bias = None
     model.attn_mask = torch.full((CONTEXT_LENGTH, CONTEXT_LENGTH), float("-inf")).triu_(1)  # causal
@@ -195,7 +196,7 @@ class ClipTextEncoder:
         if self._model is not None:
             return
         path = self.weights_path or find_clip_weights()
-        self._model = build_text_tower(read_clip_state_dict(path), self.device, self.quick_gelu)
+        self._model = build_text_tower(read_clip_state_dict(path), self.device, self.quick_gelu, f"'{path}'")
         self.weights_path = path
 
     def tokenize(self, texts: Sequence[str]) -> torch.Tensor:
