@@ -212,3 +212,18 @@ def test_a_renamed_armature_is_reused(scene):
     apply.apply_motion(scene, synthetic_motion(frames=20, seed=1), seed=1, show_trajectories=False)
     assert [o.name for o in scene.objects if o.type == "ARMATURE"] == ["Hero"]
     assert len(takes.list_takes(ob)) == 2
+
+
+def test_takes_survive_saving_and_reopening(scene, tmp_path):
+    first, second = synthetic_motion(frames=30, seed=9), synthetic_motion(frames=30, seed=10)
+    info1 = apply.apply_motion(scene, first, seed=9, frame_start=1, show_trajectories=False)
+    apply.apply_motion(scene, second, seed=10, frame_start=1, show_trajectories=False)
+    path = str(tmp_path / "takes.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    bpy.ops.wm.open_mainfile(filepath=path)
+    scene = bpy.context.scene
+    ob = scene.objects["FlowMDM SMPL"]
+    assert len(takes.list_takes(ob)) == 2
+    np.testing.assert_allclose(world_heads(scene, ob, 12), fk(second)[11], atol=1e-4)
+    takes.set_active_take(ob, bpy.data.actions[info1.action_name])
+    np.testing.assert_allclose(world_heads(scene, ob, 12), fk(first)[11], atol=1e-4)
