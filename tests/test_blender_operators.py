@@ -144,6 +144,11 @@ def test_cancel_leaves_the_scene_exactly_as_it_was(flowmdm_scene, prefs):
     before = scene_snapshot()
     assert bpy.ops.flowmdm.generate(interactive=True) == {'RUNNING_MODAL'}
     op, runner = generate_module().MODAL[-1], generate_module().RUNNERS[-1]
+    while runner.messages.empty() and runner.running:  # wait for the first step (1000 take far longer)
+        runner.join(0.01)
+    assert op.modal(bpy.context, Event('TIMER')) == {'RUNNING_MODAL'}
+    job = bpy.context.window_manager.flowmdm_job
+    assert job.running and job.total == 1000 and 1 <= job.step < 1000 and job.status.startswith("Step ")
     assert op.modal(bpy.context, Event('ESC', 'PRESS')) == {'RUNNING_MODAL'}
     runner.join(120)
     assert op.modal(bpy.context, Event('TIMER')) == {'CANCELLED'}
