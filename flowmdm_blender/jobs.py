@@ -18,18 +18,30 @@ from typing import Any, Callable
 class Progress:
     step: int
     total: int
-    elapsed_s: float
+    seconds_left: float | None = None  # None until the pace is known
 
     @property
     def fraction(self) -> float:
         return self.step / self.total if self.total else 0.0
 
-    @property
-    def seconds_left(self) -> float | None:
-        """Linear estimate from the steps done so far; None until the first step is done."""
-        if self.step <= 0 or self.total <= 0:
-            return None
-        return self.elapsed_s / self.step * (self.total - self.step)
+
+class StepClock:
+    """Turns progress(step, total) calls into Progress with a time-left estimate.
+
+    The pace is measured from the first reported step on, so the model loading that comes before
+    it does not inflate the estimate.
+    """
+    def __init__(self, clock: Callable[[], float] = time.monotonic):
+        self._clock = clock
+        self._first: tuple[int, float] | None = None
+
+    def __call__(self, step: int, total: int) -> Progress:
+        now = self._clock()
+        if self._first is None:
+            self._first = (step, now)
+        first_step, first_at = self._first
+        left = (now - first_at) / (step - first_step) * (total - step) if step > first_step else None
+        return Progress(step, total, left)
 
 
 @dataclass
@@ -59,16 +71,15 @@ class JobRunner:
         self.messages: queue.Queue = queue.Queue()
         self.cancel_event = threading.Event()
         self._thread: threading.Thread | None = None
-        self._started_at = 0.0
+        self._clock = StepClock()
 
     def start(self) -> "JobRunner":
-        self._started_at = time.monotonic()
         self._thread = threading.Thread(target=self._run, name="flowmdm-job", daemon=True)
         self._thread.start()
         return self
 
     def _progress(self, step: int, total: int) -> None:
-        self.messages.put(Progress(step, total, time.monotonic() - self._started_at))
+        self.messages.put(self._clock(step, total))
 
     def _run(self) -> None:
         try:
@@ -111,11 +122,10 @@ class JobRunner:
 
 def run_blocking(job: Job, on_progress: Callable[[Progress], None] | None = None) -> Any:
     """Run `job` on this thread with the same progress messages; raises what the job raises."""
-    started = time.monotonic()
-    cancel = threading.Event()
+    clock = StepClock()
 
     def progress(step: int, total: int) -> None:
         if on_progress is not None:
-            on_progress(Progress(step, total, time.monotonic() - started))
+            on_progress(clock(step, total))
 
-    return job(progress, cancel)
+    return job(progress, threading.Event())

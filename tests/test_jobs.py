@@ -3,7 +3,7 @@ import threading
 
 import pytest
 
-from flowmdm_blender.jobs import Failed, Finished, JobRunner, Progress, Stopped, run_blocking
+from flowmdm_blender.jobs import Failed, Finished, JobRunner, Progress, StepClock, Stopped, run_blocking
 
 
 class Cancelled(Exception):
@@ -35,7 +35,7 @@ def test_result_and_latest_progress_arrive_through_the_queue():
     latest, final = wait_final(runner)
     assert isinstance(final, Finished) and final.result == "motion"
     assert (latest.step, latest.total, latest.fraction) == (4, 4, 1.0)
-    assert latest.seconds_left == 0.0
+    assert latest.seconds_left == 0.0  # nothing left after the last step
 
 
 def test_cancel_stops_between_steps():
@@ -63,9 +63,13 @@ def test_errors_come_back_with_their_traceback():
     assert str(final.error) == "checkpoint is truncated" and "RuntimeError" in final.traceback
 
 
-def test_time_left_is_a_linear_estimate():
-    assert Progress(step=2, total=10, elapsed_s=4.0).seconds_left == pytest.approx(16.0)
-    assert Progress(step=0, total=10, elapsed_s=1.0).seconds_left is None
+def test_time_left_uses_the_pace_after_the_first_step():
+    times = iter([30.0, 32.0, 36.0])  # the first step arrives after a 30 s model load
+    clock = StepClock(clock=lambda: next(times))
+    assert clock(1, 10).seconds_left is None
+    assert clock(2, 10).seconds_left == pytest.approx(16.0)  # 2 s per step, 8 steps left
+    assert clock(4, 10).seconds_left == pytest.approx(12.0)
+    assert Progress(step=0, total=0).fraction == 0.0
 
 
 def test_run_blocking_reports_the_same_progress_on_this_thread():
