@@ -107,19 +107,24 @@ def efficient_step(demo: Demo, t: torch.Tensor, absolute: bool, precision: str) 
     return x0.float()
 
 
-def time_step(step, repeats: int, warmup: bool) -> tuple[float, torch.Tensor, int]:
-    """Fastest of `repeats` calls (the least disturbed by other processes), the output, peak RSS growth."""
+def time_step(step, repeats: int, warmup: bool) -> tuple[float, float, torch.Tensor, int, int]:
+    """Fastest wall and process-CPU seconds of `repeats` calls, the output, peak RSS growth and peak RSS.
+
+    The fastest call is the one least disturbed by other processes; CPU time (all threads) is the
+    work done, which other processes on a shared machine disturb much less than wall time.
+    """
     with torch.inference_mode():
         if warmup:
             step()
-        times, growth = [], 0
-        for i in range(repeats):
+        walls, cpus, growth, peak = [], [], 0, 0
+        for _ in range(repeats):
             with PeakRss() as rss:
-                start = time.perf_counter()
+                wall, cpu = time.perf_counter(), time.process_time()
                 out = step()
-                times.append(time.perf_counter() - start)
-            growth = max(growth, rss.growth)
-    return min(times), out, growth
+                walls.append(time.perf_counter() - wall)
+                cpus.append(time.process_time() - cpu)
+            growth, peak = max(growth, rss.growth), max(peak, rss.peak)
+    return min(walls), min(cpus), out, growth, peak
 
 
 def chain_seconds(step_seconds: dict[bool, float], steps: int, fraction: float) -> float:
@@ -148,19 +153,19 @@ def measure(demo: Demo, variant: str, repeats: int) -> dict:
     """
     if variant.startswith("naive") and demo.frames > NAIVE_TIMED_ONCE_ABOVE:
         repeats = 1
-    seconds, outputs, growth = {}, {}, 0
+    seconds, cpu_seconds, outputs, growth, peak = {}, {}, {}, 0, 0
     for absolute in (True, False):
         t = torch.tensor([900 if absolute else 500])
-        seconds[absolute], outputs[absolute], mem = time_step(
+        seconds[absolute], cpu_seconds[absolute], outputs[absolute], mem, top = time_step(
             lambda: variant_step(demo, variant, t, absolute), repeats, warmup=not variant.startswith("naive"))
-        growth = max(growth, mem)
-    return dict(seconds=seconds, outputs=outputs, growth=growth)
+        growth, peak = max(growth, mem), max(peak, top)
+    return dict(seconds=seconds, cpu_seconds=cpu_seconds, outputs=outputs, growth=growth, peak=peak)
 
 
 def print_speed_table(demo: Demo, repeats: int) -> None:
     results = {variant: measure(demo, variant, repeats) for variant in variants()}
     reference = results["efficient fp32"]["outputs"]
-    baseline_1000 = chain_seconds(results["naive fp32"]["seconds"], 1000, demo.bpe_fraction)
+    baseline = results["naive fp32"]
     for variant, result in results.items():
         deviation = max(float((result["outputs"][a] - reference[a]).abs().max()) for a in (True, False))
         label = variant.replace("auto", f"auto={resolve_precision('auto', 'cpu').name}")
@@ -168,9 +173,13 @@ def print_speed_table(demo: Demo, repeats: int) -> None:
         for steps, width in ((1000, 11), (50, 10)):
             total = chain_seconds(result["seconds"], steps, demo.bpe_fraction)
             row += f"{total / steps:>{width}.3f}{demo.frames / total:>10.2f}"
-        speedup = baseline_1000 / chain_seconds(result["seconds"], 1000, demo.bpe_fraction)
-        row += f"{speedup:>8.2f}x{result['growth'] / 2**20:>9.0f}{deviation:>11.1e}"
+        speedups = [chain_seconds(baseline[key], 1000, demo.bpe_fraction)
+                    / chain_seconds(result[key], 1000, demo.bpe_fraction) for key in ("seconds", "cpu_seconds")]
+        row += "".join(f"{x:>8.2f}x" for x in speedups)
+        row += f"{result['growth'] / 2**20:>9.0f}{deviation:>11.1e}"
         print(row, flush=True)
+    peaks = ", ".join(f"{v.split()[1]} {r['peak'] / 2**20:.0f} MB" for v, r in results.items() if v.startswith("eff"))
+    print(f"{'':<13}whole-process peak RSS during the efficient steps: {peaks}", flush=True)
 
 
 def print_memory_scaling(horizon: int = 100) -> None:
@@ -185,7 +194,7 @@ def print_memory_scaling(horizon: int = 100) -> None:
             lengths = torch.tensor([[frames // 4] * 4])
             demo = Demo("", model, torch.randn(1, frames, config.feature_dim),
                         torch.randn(1, 4, config.clip_dim), lengths, 1.5, 0.125)
-            _, _, growth = time_step(lambda: variant_step(demo, f"{variant} fp32", torch.tensor([500]), False),
+            _, _, _, growth, _ = time_step(lambda: variant_step(demo, f"{variant} fp32", torch.tensor([500]), False),
                                      1, warmup=False)
             cells.append(f"T={frames}: {growth / 2**20:.0f} MB ({growth / frames / 1024:.0f} KB/frame)")
         print(f"  {variant:<10}" + "; ".join(cells), flush=True)
@@ -206,13 +215,13 @@ def run(quick: bool) -> None:
     print("naive = full TxT masked attention + two unbatched guidance passes (fp32), the baseline; efficient = "
           "banded attention + one batched guidance pass.\n")
     header = (f"{'timeline':<13}{'variant':<18}{'APE s':>9}{'RPE s':>9}{'1000:s/st':>11}{'frames/s':>10}"
-              f"{'50:s/st':>10}{'frames/s':>10}{'speedup':>9}{'peak MB':>9}{'max|dx0|':>11}")
+              f"{'50:s/st':>10}{'frames/s':>10}{'speedup':>9}{'cpu-sp.':>9}{'peak MB':>9}{'max|dx0|':>11}")
     print(header)
     print("-" * len(header))
     for dataset, timeline, horizon in DEMOS:
         print_speed_table(build_demo(dataset, timeline, horizon), repeats)
     print("frames/s = frames of finished motion per second of the whole chain; speedup = naive chain time / "
-          "variant chain time (1000 steps); peak MB = peak RSS growth during one step; max|dx0| = largest "
+          "variant chain time (1000 steps, wall clock); cpu-sp. = the same in process CPU time; peak MB = peak RSS growth during one step; max|dx0| = largest "
           "deviation of the guided x0 from efficient fp32.")
     print_memory_scaling()
 
