@@ -10,6 +10,8 @@ import pytest
 
 from flowmdm_blender import batch
 
+pytestmark = pytest.mark.blender
+
 ROOT = Path(__file__).resolve().parents[1]
 
 

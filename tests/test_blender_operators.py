@@ -6,6 +6,8 @@ import bpy
 import pytest
 import torch
 
+pytestmark = pytest.mark.blender
+
 torch.set_num_threads(1)
 
 
