@@ -124,8 +124,11 @@ def _coef(values: torch.Tensor, index: int, like: torch.Tensor) -> torch.Tensor:
 
 
 def ddpm_step(schedule: Schedule, x0_hat: torch.Tensor, x_t: torch.Tensor, index: int,
-              noise: torch.Tensor) -> torch.Tensor:
-    """Ancestral step x_t → x_{t−1} from the predicted clean sample (posterior mean + σ·ε, none at 0)."""
+              noise: torch.Tensor | None) -> torch.Tensor:
+    """Ancestral step x_t → x_{t−1} from the predicted clean sample: posterior mean + σ·ε.
+
+    Index 0 (the last step) returns the mean; `noise` may be None there.
+    """
     mean = _coef(schedule.posterior_mean_coef1, index, x_t) * x0_hat \
         + _coef(schedule.posterior_mean_coef2, index, x_t) * x_t
     if index == 0:

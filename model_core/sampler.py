@@ -84,9 +84,10 @@ def sample(model, x_T: torch.Tensor, schedule: Schedule, text_features: torch.Te
         with autocast():
             x0_hat = guided_x0(model, x, t, text_features, lengths, guidance, absolute)
         x0_hat = x0_hat.to(x.dtype)
-        if method == "ddim" or index == 0:
-            x = diffusion.ddim_step(schedule, x0_hat, x, index) if method == "ddim" \
-                else diffusion.ddpm_step(schedule, x0_hat, x, index, None)
+        if method == "ddim":
+            x = diffusion.ddim_step(schedule, x0_hat, x, index)
+        elif index == 0:  # the last step adds no noise
+            x = diffusion.ddpm_step(schedule, x0_hat, x, index, None)
         else:
             noise = torch.randn(x.shape, generator=generator, dtype=x.dtype,
                                 device=generator.device if generator is not None else x.device)
