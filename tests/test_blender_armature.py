@@ -1,5 +1,10 @@
 """The SMPL armature stands upright and poses exactly as model_core's forward kinematics."""
+import json
+import os
 import pickle
+import subprocess
+import sys
+from pathlib import Path
 
 import bpy
 import numpy as np
@@ -158,3 +163,52 @@ def test_proxy_body_follows_the_bones(empty_scene):
         moved += len(indices)
     assert moved == len(body.data.vertices)
     assert np.linalg.norm(got.mean(0) - heads.mean(0)) < 0.5
+
+
+EXTENSION_SCRIPT = r"""
+import json, os, sys
+import bpy, addon_utils
+import numpy as np
+root = sys.argv[1]
+ext = bpy.utils.user_resource('EXTENSIONS', path='user_default', create=True)
+os.symlink(root, os.path.join(ext, 'flowmdm'))
+addon_utils.enable("bl_ext.user_default.flowmdm", default_set=True)
+from bl_ext.user_default.flowmdm.flowmdm_blender import apply, engine
+import torch
+rotations, skeleton = engine.submodule("rotations"), engine.submodule("skeleton")
+frames = 20
+aa = torch.from_numpy(0.3 * np.sin(np.linspace(0, 3, frames)[:, None, None] + np.arange(66).reshape(1, 22, 3)))
+local = rotations.axis_angle_to_matrix(aa)
+local[:, 0] = rotations.axis_angle_to_matrix(torch.tensor([np.pi / 2, 0.0, 0.0], dtype=torch.float64)) @ local[:, 0]
+translation = torch.zeros(frames, 3, dtype=torch.float64)
+joints = skeleton.forward_kinematics(skeleton.default_skeleton(), local, translation)
+motion = engine.submodule("compose").Motion(
+    features=np.zeros((frames, 135), np.float32), joints=joints.numpy(), rotations=local.numpy(),
+    translation=translation.numpy(), fps=30.0, lengths=[10, 10], texts=["a", "b"], boundaries=[10], dataset="babel")
+scene = bpy.context.scene
+scene.render.fps = 30
+info = apply.apply_motion(scene, motion, seed=0, frame_start=1)
+ob = scene.objects["FlowMDM SMPL"]
+scene.frame_set(7)
+mw = np.array(ob.matrix_world)
+head = mw[:3, :3] @ np.array(ob.pose.bones["head"].head) + mw[:3, 3]
+print("RESULT" + json.dumps({
+    "engine": engine.model_core.__name__, "top_level_model_core": "model_core" in sys.modules,
+    "n_keys": info.n_keys, "error": float(np.abs(head - joints[6, 15].numpy()).max())}))
+"""
+
+
+def test_the_engine_resolves_inside_the_installed_extension(tmp_path):
+    """As an extension, model_core is the sibling subpackage (nothing on sys.path from the repo)."""
+    root = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, BLENDER_USER_RESOURCES=str(tmp_path / "user"), XDG_CACHE_HOME=str(tmp_path / "cache"))
+    env.pop("PYTHONPATH", None)
+    run = subprocess.run([sys.executable, "-I", "-c", EXTENSION_SCRIPT, str(root)], cwd=tmp_path, env=env,
+                         capture_output=True, text=True, timeout=300)
+    line = next((l for l in run.stdout.splitlines() if l.startswith("RESULT")), None)
+    assert line is not None, run.stdout[-3000:] + run.stderr[-3000:]
+    result = json.loads(line[len("RESULT"):])
+    assert result["engine"] == "bl_ext.user_default.flowmdm.model_core"
+    assert not result["top_level_model_core"]
+    assert result["n_keys"] == 20 * (24 * 4 + 3)
+    assert result["error"] < 1e-4
