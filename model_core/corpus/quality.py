@@ -1,0 +1,23 @@
+"""Motion quality measures shared by the corpus tests and the demo evaluation."""
+import numpy as np
+
+FOOT_JOINTS = (7, 8, 10, 11)  # left/right ankle, left/right foot (SMPL order)
+
+
+def foot_skating(joints, fps: float, height_threshold: float = 0.05) -> float:
+    """Mean horizontal speed (m/s) of the foot joints while they touch the floor.
+
+    joints: [T, 22, 3] (torch or numpy), Z-up metres with the floor at z = 0. A foot joint is in
+    contact over a frame step when it is below height_threshold at both ends of the step; a planted
+    foot should not move, so any speed there is skating. Returns 0.0 when no foot ever touches.
+    """
+    positions = np.asarray(joints.detach().cpu() if hasattr(joints, "detach") else joints, dtype=np.float64)
+    if positions.ndim != 3 or positions.shape[1] < 12 or positions.shape[2] != 3:
+        raise ValueError(f"foot_skating expects joints [T, 22, 3], got shape {positions.shape}")
+    feet = positions[:, FOOT_JOINTS]  # [T, 4, 3]
+    low = feet[..., 2] < height_threshold  # [T, 4]
+    contact = low[1:] & low[:-1]
+    if not contact.any():
+        return 0.0
+    speed = np.linalg.norm(feet[1:, :, :2] - feet[:-1, :, :2], axis=-1) * fps  # [T-1, 4]
+    return float(speed[contact].mean())
