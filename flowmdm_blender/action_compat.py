@@ -110,3 +110,15 @@ def read_keys(fcurve: bpy.types.FCurve) -> tuple[np.ndarray, np.ndarray]:
     fcurve.keyframe_points.foreach_get("co", co)
     co = co.reshape(n, 2)
     return co[:, 0].astype(np.float64), co[:, 1].astype(np.float64)
+
+
+def sample_fcurve(fcurve: bpy.types.FCurve, frames: np.ndarray) -> np.ndarray:
+    """The curve's values at ``frames``. Curves of linear keys only (what this extension writes) are
+    interpolated in numpy, exactly as Blender does; anything else goes through ``evaluate``."""
+    n = len(fcurve.keyframe_points)
+    interpolation = np.empty(n, dtype=np.int32)
+    fcurve.keyframe_points.foreach_get("interpolation", interpolation)
+    if n and not len(fcurve.modifiers) and fcurve.extrapolation == "CONSTANT" and (interpolation == LINEAR).all():
+        keys, values = read_keys(fcurve)
+        return np.interp(frames, keys, values)
+    return np.array([fcurve.evaluate(f) for f in frames])

@@ -153,7 +153,7 @@ def build_trajectories(scene: bpy.types.Scene, joints: np.ndarray) -> list[bpy.t
 
 def armature_joints(ob: bpy.types.Object, frame_start: int, frame_end: int) -> np.ndarray:
     """World positions [K, J, 3] of the armature's joints at every frame, as its active action keys
-    them: the F-curves evaluated per frame, then model_core FK (much faster than ``frame_set``,
+    them: the F-curves sampled per frame, then model_core FK (much faster than ``frame_set``,
     which also re-evaluates the skinned body every frame)."""
     import torch
     names = list(ob["flowmdm_joint_names"])
@@ -164,7 +164,7 @@ def armature_joints(ob: bpy.types.Object, frame_start: int, frame_end: int) -> n
 
     def curve(path, index):
         fcurve = action_compat.find_fcurve(action, path, index, ob) if action is not None else None
-        return None if fcurve is None else np.array([fcurve.evaluate(f) for f in frames])
+        return None if fcurve is None else action_compat.sample_fcurve(fcurve, frames)
 
     for j, name in enumerate(names):
         for c in range(4):

@@ -227,3 +227,15 @@ def test_takes_survive_saving_and_reopening(scene, tmp_path):
     np.testing.assert_allclose(world_heads(scene, ob, 12), fk(second)[11], atol=1e-4)
     takes.set_active_take(ob, bpy.data.actions[info1.action_name])
     np.testing.assert_allclose(world_heads(scene, ob, 12), fk(first)[11], atol=1e-4)
+
+
+def test_sampling_a_curve_matches_blenders_evaluation(scene):
+    apply.apply_motion(scene, synthetic_motion(frames=20), seed=0, frame_start=3, show_trajectories=False)
+    ob = scene.objects["FlowMDM SMPL"]
+    fcurve = action_compat.find_fcurve(ob.animation_data.action, 'pose.bones["spine1"].rotation_quaternion', 1, ob)
+    frames = np.array([0.0, 3.0, 4.25, 10.5, 22.0, 30.0])
+    expected = [fcurve.evaluate(f) for f in frames]
+    np.testing.assert_allclose(action_compat.sample_fcurve(fcurve, frames), expected, atol=1e-6)
+    fcurve.keyframe_points[2].interpolation = "BEZIER"  # not linear any more: Blender evaluates it
+    expected = [fcurve.evaluate(f) for f in frames]
+    np.testing.assert_allclose(action_compat.sample_fcurve(fcurve, frames), expected, atol=1e-6)
