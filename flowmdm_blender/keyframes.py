@@ -3,6 +3,8 @@
 Keys are written with ``keyframe_points.add`` + ``foreach_set`` (about 200× faster than a
 ``keyframe_insert`` loop). The motion is resampled from the model's fps to the scene's: slerp for
 rotations, linear for the root, so a 30 fps Babel motion plays at the right speed in a 24 fps scene.
+torch is imported inside functions throughout flowmdm_blender: the extension must register before
+its dependencies are installed.
 """
 from __future__ import annotations
 
@@ -34,9 +36,8 @@ class SampledMotion:
     translation: np.ndarray   # [K, 3]
 
     def rotmats(self) -> np.ndarray:
-        rotations = submodule("rotations")
         import torch
-        return rotations.quaternion_to_matrix(torch.from_numpy(self.quaternions)).numpy()
+        return submodule("rotations").quaternion_to_matrix(torch.from_numpy(self.quaternions)).numpy()
 
 
 def motion_rotations(motion, skeleton) -> tuple[np.ndarray, np.ndarray]:
@@ -135,8 +136,8 @@ def write_pose_action(ob: bpy.types.Object, action: bpy.types.Action, sampled: S
 
 
 def frame_jerk(motion, sampled: SampledMotion) -> np.ndarray:
-    """Per-scene-frame jerk: max over the body joints of model_core's per-joint jerk (model fps units,
-    as Peak Jerk), linearly resampled to the scene frames."""
+    """Per-scene-frame jerk: max over the body joints of model_core's per-joint jerk, in metres per
+    frame³ at the model's fps like Peak Jerk (though a Euclidean, not L1, norm), resampled linearly."""
     import torch
     jerk = as_numpy(submodule("metrics").per_joint_jerk(torch.as_tensor(as_numpy(motion.joints))))  # [T, J]
     return lerp_series(jerk.max(axis=1), sampled.times)
