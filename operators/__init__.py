@@ -11,11 +11,14 @@ def register() -> None:
     for cls in CLASSES:
         bpy.utils.register_class(cls)
     bpy.app.handlers.load_pre.append(generate.stop_all_workers)
+    bpy.app.handlers.load_post.append(generate.reset_job_state)
 
 
 def unregister() -> None:
     generate.stop_all_workers()
-    if generate.stop_all_workers in bpy.app.handlers.load_pre:
-        bpy.app.handlers.load_pre.remove(generate.stop_all_workers)
+    for handlers, handler in ((bpy.app.handlers.load_pre, generate.stop_all_workers),
+                              (bpy.app.handlers.load_post, generate.reset_job_state)):
+        if handler in handlers:
+            handlers.remove(handler)
     for cls in reversed(CLASSES):
         bpy.utils.unregister_class(cls)

@@ -56,7 +56,7 @@ class FLOWMDM_OT_generate(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        return context.scene is not None and not _job_state(context).running
+        return context.scene is not None and not RUNNERS
 
     def execute(self, context):
         if self.interactive:
@@ -181,6 +181,14 @@ def stop_all_workers(*_args) -> None:
         runner.join(timeout=30)
     RUNNERS.clear()
     MODAL.clear()
+
+
+@persistent
+def reset_job_state(*_args) -> None:
+    """After a file load no worker runs, whatever the (saved) window manager says."""
+    for wm in bpy.data.window_managers:
+        _reset_job(wm.flowmdm_job)
+        wm.flowmdm_job.error = ""
 
 
 CLASSES = (FLOWMDM_OT_generate, FLOWMDM_OT_cancel)

@@ -325,3 +325,14 @@ def test_preferences_draw_model_paths_dependencies_and_free_model(prefs):
     assert layout.log["operators"] == ["flowmdm.install_dependencies", "flowmdm.free_model"]
     assert any(text.startswith("Dependencies OK") for text in layout.log["labels"])
     assert any("Allow Online Access" in text for text in layout.log["labels"])
+
+
+def test_a_file_load_stops_workers_and_clears_a_stale_running_state(flowmdm_scene, prefs):
+    set_strips(flowmdm_scene, [("walk forward", 1, 60)])
+    prefs.default_steps = 1000
+    assert bpy.ops.flowmdm.generate(interactive=True) == {'RUNNING_MODAL'}
+    runner = generate_module().RUNNERS[-1]
+    bpy.ops.wm.read_homefile(use_empty=True)
+    assert not runner.running and runner.cancel_event.is_set() and generate_module().RUNNERS == []
+    assert not bpy.context.window_manager.flowmdm_job.running
+    assert bpy.ops.flowmdm.generate.poll()
