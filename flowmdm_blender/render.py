@@ -33,10 +33,11 @@ def engine_id(engine: str) -> str:
     return ENGINES[key]
 
 
-def motion_points(scene: bpy.types.Scene) -> np.ndarray:
-    """World points [N,3] that should be in view: the trajectories and the armature's joints over its
-    frames (with the top of the head), else the corners of every mesh in the scene."""
-    points = []
+def motion_points(scene: bpy.types.Scene) -> tuple[np.ndarray, np.ndarray | None]:
+    """World points [N,3] that should be in view (the trajectories and the armature's joints over its
+    frames, with the top of the head; else the corners of every mesh), and the armature's joints
+    [K,J,3] when there is one."""
+    points, joints = [], None
     collection = bpy.data.collections.get(COLLECTION)
     if collection is not None:
         for ob in collection.objects:
@@ -52,25 +53,42 @@ def motion_points(scene: bpy.types.Scene) -> np.ndarray:
         for ob in scene.objects:
             if ob.type == "MESH":
                 points.append(np.array([tuple(ob.matrix_world @ Vector(c)) for c in ob.bound_box]))
-    return np.concatenate(points) if points else np.array([[-1.0, -1.0, 0.0], [1.0, 1.0, 2.0]])
+    points = np.concatenate(points) if points else np.array([[-1.0, -1.0, 0.0], [1.0, 1.0, 2.0]])
+    return points, joints
+
+
+def facing(joints: np.ndarray | None) -> np.ndarray:
+    """The character's mean horizontal facing: (left hip − right hip) × up, averaged over frames.
+    −Y (Blender's front view) when unknown."""
+    if joints is not None:
+        left = joints[:, 1] - joints[:, 2]
+        forward = np.cross(left, [0.0, 0.0, 1.0]).mean(0)
+        forward[2] = 0.0
+        if np.linalg.norm(forward) > 1e-6:
+            return forward / np.linalg.norm(forward)
+    return np.array([0.0, -1.0, 0.0])
 
 
 def ensure_camera(scene: bpy.types.Scene, resolution) -> bpy.types.Object:
-    """The scene camera; if there is none (or it is ours), place ours to frame the motion from a 3/4 view."""
+    """The scene camera; if there is none (or it is ours), place ours to frame the whole motion from a
+    3/4 front view of the character."""
     if scene.camera is not None and scene.camera.name != CAMERA_NAME:
         return scene.camera
     camera = bpy.data.objects.get(CAMERA_NAME)
     if camera is None:
         camera = bpy.data.objects.new(CAMERA_NAME, bpy.data.cameras.new(CAMERA_NAME))
         scene.collection.objects.link(camera)
-    points = motion_points(scene)
+    points, joints = motion_points(scene)
     centre = (points.min(0) + points.max(0)) / 2
     width, height = resolution
     data = camera.data
     data.sensor_fit = "AUTO"  # the sensor width spans the longer side of the image
     tan_long = data.sensor_width / (2 * data.lens)
     tan_x, tan_y = (tan_long, tan_long * height / width) if width >= height else (tan_long * width / height, tan_long)
-    forward = -Vector((0.55, -1.0, 0.45)).normalized()  # a 3/4 view from the front right, above
+    front = facing(joints)
+    side = np.cross([0.0, 0.0, 1.0], front)  # the character's left
+    # A 3/4 view: in front of the character, a little to its left and above, looking back at it.
+    forward = -Vector(front + 0.55 * side + [0.0, 0.0, 0.45]).normalized()
     rotation = forward.to_track_quat("-Z", "Y")
     right, up = (np.array(rotation @ Vector(axis)) for axis in ((1, 0, 0), (0, 1, 0)))
     # Back off along the view axis until every point is inside the frame, with a margin.

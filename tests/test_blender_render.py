@@ -87,3 +87,14 @@ def test_without_ffmpeg_the_animation_falls_back_to_png_frames(scene, tmp_path, 
         out = render.render_animation(scene, tmp_path / "anim.mp4", resolution=(64, 36))
     assert out == tmp_path / "anim_frames"
     assert sorted(p.name for p in out.glob("*.png")) == [f"{i:04d}.png" for i in range(1, 6)]
+
+
+def test_the_camera_looks_at_the_characters_front(scene):
+    motion = synthetic_motion(frames=20, spin=False)
+    apply.apply_motion(scene, motion, seed=0, frame_start=1)
+    camera = render.ensure_camera(scene, (320, 180))
+    joints = motion.joints
+    forward = np.cross(joints[:, 1] - joints[:, 2], [0.0, 0.0, 1.0]).mean(0)
+    to_camera = np.array(camera.location) - joints[:, 0].mean(0)
+    assert np.dot(to_camera[:2], forward[:2]) > 0.7 * np.linalg.norm(to_camera[:2]) * np.linalg.norm(forward[:2])
+    assert to_camera[2] > 0
