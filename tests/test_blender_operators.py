@@ -1,4 +1,5 @@
 """The extension's operators on the bpy module: strip editing, timeline IO, generate (both paths), cancel."""
+import importlib
 import json
 import sys
 
@@ -28,7 +29,7 @@ def prefs(flowmdm_extension, tiny_checkpoint_path):
 
 
 def generate_module():
-    return sys.modules["bl_ext.user_default.flowmdm.operators.generate"]
+    return importlib.import_module("bl_ext.user_default.flowmdm.operators.generate")
 
 
 def strip_rows(scene):
@@ -186,8 +187,8 @@ def test_errors_are_reported_not_swallowed(flowmdm_scene, prefs, tmp_path):
 
 
 def test_overlay_bars_follow_the_view_and_skip_offscreen_strips(flowmdm_extension):
-    overlay = sys.modules["bl_ext.user_default.flowmdm.ui.overlay"]
-    strips_module = sys.modules["bl_ext.user_default.flowmdm.flowmdm_blender.strips"]
+    overlay = importlib.import_module("bl_ext.user_default.flowmdm.ui.overlay")
+    strips_module = importlib.import_module("bl_ext.user_default.flowmdm.flowmdm_blender.strips")
     strips = [strips_module.Strip("a", 0, 10), strips_module.Strip("b", 10, 10), strips_module.Strip("c", 100, 5)]
     bars = overlay.bar_rectangles(strips, lambda frame: 4.0 * frame - 20.0, region_width=200)
     assert bars == [(0, 20.0, 0), (20.0, 60.0, 1)]
@@ -196,7 +197,7 @@ def test_overlay_bars_follow_the_view_and_skip_offscreen_strips(flowmdm_extensio
 
 
 def test_preferences_become_plain_settings(prefs, tiny_checkpoint_path):
-    generate = sys.modules["bl_ext.user_default.flowmdm.flowmdm_blender.generate"]
+    generate = importlib.import_module("bl_ext.user_default.flowmdm.flowmdm_blender.generate")
     prefs.device, prefs.cuda_index = 'CUDA', 1
     prefs.override_guidance, prefs.default_guidance = True, 2.0
     settings = generate.settings_from_preferences(prefs)
@@ -209,7 +210,7 @@ def test_preferences_become_plain_settings(prefs, tiny_checkpoint_path):
 
 
 def test_takes_switch_and_the_model_can_be_freed(flowmdm_scene, prefs):
-    model_cache = sys.modules["bl_ext.user_default.flowmdm.flowmdm_blender.model_cache"]
+    model_cache = importlib.import_module("bl_ext.user_default.flowmdm.flowmdm_blender.model_cache")
     set_strips(flowmdm_scene, [("walk forward", 1, 40)])
     flowmdm_scene.flowmdm.new_seed_each_take = True
     bpy.ops.flowmdm.generate()
@@ -228,7 +229,7 @@ def test_takes_switch_and_the_model_can_be_freed(flowmdm_scene, prefs):
 
 
 def test_dependency_install_needs_online_access(flowmdm_extension):
-    deps = sys.modules["bl_ext.user_default.flowmdm.flowmdm_blender.deps"]
+    deps = importlib.import_module("bl_ext.user_default.flowmdm.flowmdm_blender.deps")
     assert not bpy.app.online_access  # the bpy module starts offline
     assert deps.missing_modules() == [] and deps.status_line().startswith("Dependencies OK (torch 2.13.0")
     with pytest.raises(RuntimeError, match="poll"):
@@ -277,7 +278,7 @@ class RecordingLayout:
 
 
 def test_panels_draw_existing_properties_and_operators_and_show_validation(flowmdm_scene, prefs):
-    panels = sys.modules["bl_ext.user_default.flowmdm.ui.panels"]
+    panels = importlib.import_module("bl_ext.user_default.flowmdm.ui.panels")
     scene = flowmdm_scene
     set_strips(scene, [("walk forward", 1, 60), ("jump", 30, 60), ("wave", 200, 300)])
     layout = RecordingLayout()
@@ -336,3 +337,12 @@ def test_a_file_load_stops_workers_and_clears_a_stale_running_state(flowmdm_scen
     assert not runner.running and runner.cancel_event.is_set() and generate_module().RUNNERS == []
     assert not bpy.context.window_manager.flowmdm_job.running
     assert bpy.ops.flowmdm.generate.poll()
+
+
+def test_generate_blocking_takes_the_preferences_themselves(flowmdm_scene, prefs):
+    generate = importlib.import_module("bl_ext.user_default.flowmdm.flowmdm_blender.generate")
+    set_strips(flowmdm_scene, [("walk forward", 5, 40)])
+    seen = []
+    info = generate.generate_blocking(flowmdm_scene, prefs, seen.append)
+    assert info.action_name == "FlowMDM take 1 · seed 42" and (info.frame_start, info.frame_end) == (5, 44)
+    assert [(p.step, p.total) for p in seen] == [(1, 3), (2, 3), (3, 3)]
