@@ -1,7 +1,6 @@
 """The extension's operators on the bpy module: strip editing, timeline IO, generate (both paths), cancel."""
 import importlib
 import json
-import sys
 
 import bpy
 import pytest
