@@ -36,6 +36,7 @@ class GaitStyle:
     elbow: float
     direction: str  # "forward", "backward", "left", "right" (side steps) or "turn"
     turn: float = 0.0  # total heading change for turns (+ = left)
+    hold: float = 0.2  # fraction of the swing at each end where the foot only rises or sinks
 
 
 def _uniform_deg(rng: np.random.Generator, low: float, high: float) -> float:
@@ -61,7 +62,7 @@ def run_style(rng) -> GaitStyle:
         freq=rng.uniform(1.25, 1.5), beta=rng.uniform(0.5, 0.54), stride=_uniform_deg(rng, 28, 36),
         lateral=0.0, stance_knee=_uniform_deg(rng, 18, 28), swing_knee=_uniform_deg(rng, 90, 110),
         lean=_uniform_deg(rng, 8, 14), arm_swing=rng.uniform(1.0, 1.4), elbow=_uniform_deg(rng, 75, 95),
-        direction="forward",
+        direction="forward", hold=0.12,  # a run's swing is short: carry the foot over more of it
     )
 
 
@@ -84,24 +85,23 @@ def side_step_style(rng, left: bool) -> GaitStyle:
     )
 
 
-SWING_HOLD = 0.2  # fraction of the swing at each end where the foot only rises or sinks
-MAX_TURN_RATE = np.radians(100.0)  # mean heading change per second a short turn is held to
+MAX_TURN_RATE = np.radians(85.0)  # mean heading change per second a short turn is held to
 KNEE_FADE_SECONDS = 0.25  # the stance knees bend before the stride grows (and straighten after)
 
 
-def _swing_parts(v: np.ndarray, beta: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def _swing_parts(v: np.ndarray, beta: float, hold: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """For leg phase v: step index n, in-stance flag, swing carry in [0, 1], knee lift in [0, 1]."""
     step = np.floor(v)
     frac = v - step
     stance = frac < beta
     x = np.clip((frac - beta) / (1.0 - beta), 0.0, 1.0)  # swing progress
-    carry = np.where(stance, 0.0, ease((x - SWING_HOLD) / (1.0 - 2.0 * SWING_HOLD)))
+    carry = np.where(stance, 0.0, ease((x - hold) / (1.0 - 2.0 * hold)))
     lift = np.where(stance, 0.0, ease(x / 0.3) * ease((1.0 - x) / 0.3))
     return step, stance, carry, lift
 
 
 def leg_angles(phase: np.ndarray, envelope: np.ndarray, leg_offset: float, beta: float,
-               amplitude: float, bias: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+               amplitude: float, bias: float = 0.0, hold: float = 0.2) -> tuple[np.ndarray, np.ndarray]:
     """Hip-to-ankle line angle [T] of one leg and its knee lift [T].
 
     amplitude: the line swings between +/- amplitude at full envelope. bias = 0 centres each stance
@@ -122,7 +122,7 @@ def leg_angles(phase: np.ndarray, envelope: np.ndarray, leg_offset: float, beta:
         start = step - leg_offset  # phase where this leg's stance number `step` begins
         return 0.5 * rate * ((1.0 + bias) * progress_at(start + beta) + (1.0 - bias) * progress_at(start))
 
-    step, _, carry, lift = _swing_parts(phase + leg_offset, beta)
+    step, _, carry, lift = _swing_parts(phase + leg_offset, beta, hold)
     step_length = stance_offset(step + 1) - stance_offset(step)
     offset = stance_offset(step) + carry * step_length
     # No step, no lift: a foot is raised only as much as its step is long (fully from a 20th of a
@@ -168,7 +168,7 @@ def gait_program(rng: np.random.Generator, ctx: ClipContext, style: GaitStyle) -
     line, lifts = {}, {}
     for side, leg_offset in (("left", 0.0), ("right", 0.5)):
         bias = (1.0 if side == style.direction else -1.0) if side_step else 0.0
-        line[side], lifts[side] = leg_angles(phase, envelope, leg_offset, style.beta, amplitude, bias)
+        line[side], lifts[side] = leg_angles(phase, envelope, leg_offset, style.beta, amplitude, bias, style.hold)
 
     for side in ("left", "right"):
         thigh, shin, rest_forward, rest_left = leg_geometry()[side]
@@ -209,7 +209,7 @@ def _turn_rate(ctx: ClipContext, style: GaitStyle, swing_lift: np.ndarray) -> np
     start, end = ctx.core
     ramp = max(2, (end - start) // 4)
     profile = ease((k - start) / ramp) * ease((end - 1 - k) / ramp)
-    weights = profile * (0.25 + swing_lift)
+    weights = profile * (0.02 + swing_lift)
     seconds = (end - start) / FPS
     angle = np.sign(style.turn) * min(abs(style.turn), MAX_TURN_RATE * seconds)
     return angle * weights / weights.sum()
