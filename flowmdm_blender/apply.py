@@ -65,7 +65,7 @@ def apply_motion(scene: bpy.types.Scene, motion, *, seed: int | None, skeleton=N
     action["flowmdm_texts"] = json.dumps(list(motion.texts))
     action["flowmdm_frame_range"] = [start, end]
 
-    keyframes.set_boundary_markers(scene, motion, start, fps)
+    action["flowmdm_markers"] = json.dumps(keyframes.set_boundary_markers(scene, motion, start, fps))
     transitions = trajectories.transition_metrics(motion, frame_start=start, target_fps=fps)
     trajectories.store_transition_metrics(ob, transitions, action)
 

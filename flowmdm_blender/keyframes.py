@@ -158,14 +158,20 @@ def boundary_frames(motion, frame_start: int, target_fps: float) -> list[int]:
 
 
 def set_boundary_markers(scene: bpy.types.Scene, motion, frame_start: int, target_fps: float) -> list:
-    """Replace the markers this extension made before with one per segment start, named by its text.
+    """Replace the markers this extension made before with one per segment start, named by its text."""
+    names = [str(text)[:63] for text in motion.texts]
+    return set_markers(scene, list(zip(names, boundary_frames(motion, frame_start, target_fps))))
+
+
+def set_markers(scene: bpy.types.Scene, markers: list) -> list:
+    """Replace this extension's markers with ``markers`` [(name, frame), ...]; returns what was made.
 
     Markers the user made are left alone: only those recorded in ``scene["flowmdm_markers"]`` go.
     """
     remove_boundary_markers(scene)
     made = []
-    for text, frame in zip(motion.texts, boundary_frames(motion, frame_start, target_fps)):
-        marker = scene.timeline_markers.new(str(text)[:63], frame=frame)
+    for name, frame in markers:
+        marker = scene.timeline_markers.new(name, frame=int(frame))
         made.append([marker.name, marker.frame])
     scene[MARKERS_PROPERTY] = json.dumps(made)
     return made

@@ -6,12 +6,13 @@ being switched away from. An action the user had on the armature is never overwr
 """
 from __future__ import annotations
 
+import json
 import uuid
 from dataclasses import dataclass
 
 import bpy
 
-from . import action_compat
+from . import action_compat, keyframes
 
 OWNER = "flowmdm_owner"        # action property: the armature's flowmdm_id
 TAKE_NUMBER = "flowmdm_take"   # action property: N, 0 for an action the user made
@@ -81,7 +82,8 @@ def active_take(ob: bpy.types.Object) -> bpy.types.Action | None:
 
 
 def set_active_take(ob: bpy.types.Object, action: bpy.types.Action) -> None:
-    """Switch the armature to ``action`` (one of ``list_takes``); per-take panel data follows it."""
+    """Switch the armature to ``action`` (one of ``list_takes``); the take's transition numbers and
+    boundary markers follow it."""
     if action.get(OWNER) != ob.get("flowmdm_id"):
         raise ValueError(f"Action {action.name!r} is not a take of {ob.name!r}: pick one from list_takes().")
     if ob.animation_data is not None and action_compat.IS_SLOTTED:
@@ -89,3 +91,6 @@ def set_active_take(ob: bpy.types.Object, action: bpy.types.Action) -> None:
     action_compat.assign_action(ob, action)
     if "flowmdm_transitions" in action:
         ob["flowmdm_transitions"] = action["flowmdm_transitions"]
+    if "flowmdm_markers" in action:
+        for scene in ob.users_scene:
+            keyframes.set_markers(scene, json.loads(action["flowmdm_markers"]))

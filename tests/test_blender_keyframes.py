@@ -121,6 +121,16 @@ def test_boundary_markers_replace_only_our_own(scene):
     assert "user's marker" in scene.timeline_markers
 
 
+def test_markers_follow_the_active_take(scene):
+    first = apply.apply_motion(scene, synthetic_motion(frames=60, lengths=[20, 40]), seed=0, frame_start=1,
+                               show_trajectories=False)
+    apply.apply_motion(scene, synthetic_motion(frames=60, lengths=[45, 15]), seed=1, frame_start=1,
+                       show_trajectories=False)
+    assert sorted(m.frame for m in scene.timeline_markers) == [1, 46]
+    takes.set_active_take(scene.objects["FlowMDM SMPL"], bpy.data.actions[first.action_name])
+    assert sorted(m.frame for m in scene.timeline_markers) == [1, 21]
+
+
 def test_jerk_channel_is_keyed_per_frame(scene):
     motion = synthetic_motion(frames=60, seed=5)
     apply.apply_motion(scene, motion, seed=0, frame_start=1, show_trajectories=False)
