@@ -11,6 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..corpus.actions import ACTIONS
+
 # Seeds of the evaluation's random streams; the demo model's corpus uses seed 0 (model_core.demo).
 COMPOSITION_SEED = 7_000_001
 LIBRARY_SEED = 7_000_002
@@ -29,24 +31,6 @@ class Composition:
         return list(zip(self.texts, self.lengths))
 
 
-def phrasings(action: str) -> list[str]:
-    """The texts the corpus uses for `action`."""
-    from ..corpus.actions import ACTIONS  # owner "corpus"
-    spec = ACTIONS[action]
-    return list(getattr(spec, "phrasings", spec))
-
-
-def minimum_seconds(action: str) -> float:
-    """The shortest duration in which the corpus can show `action` once."""
-    from ..corpus.actions import ACTIONS
-    return float(getattr(ACTIONS[action], "min_seconds", 0.0))
-
-
-def action_names() -> list[str]:
-    from ..corpus.actions import ACTIONS
-    return list(ACTIONS)
-
-
 def held_out_compositions(count: int, seed: int = COMPOSITION_SEED, segments: tuple[int, int] = (6, 10),
                           seconds: tuple[float, float] = (1.5, 3.0), fps: float = 30.0) -> list[Composition]:
     """`count` compositions; segment counts and durations uniform in the given (inclusive) ranges
@@ -58,7 +42,7 @@ def held_out_compositions(count: int, seed: int = COMPOSITION_SEED, segments: tu
     if count < 1:
         raise ValueError(f"count must be at least 1, got {count}")
     rng = np.random.default_rng(seed)
-    names = action_names()
+    names = list(ACTIONS)
     low, high = round(seconds[0] * fps), round(seconds[1] * fps)
     deck: list[str] = []
     compositions = []
@@ -68,10 +52,10 @@ def held_out_compositions(count: int, seed: int = COMPOSITION_SEED, segments: tu
             if not deck or deck == actions[-1:]:  # empty, or only the action just used is left
                 deck += [names[i] for i in rng.permutation(len(names))]
             actions.append(deck.pop(next(i for i, a in enumerate(deck) if actions[-1:] != [a])))
-        texts = [str(rng.choice(phrasings(a))) for a in actions]
+        texts = [str(rng.choice(ACTIONS[a].phrasings)) for a in actions]
         lengths = []
         for action in actions:  # an action needs at least its own minimum to show one full repetition
-            shortest = max(low, math.ceil(minimum_seconds(action) * fps))
+            shortest = max(low, math.ceil(ACTIONS[action].min_seconds * fps))
             lengths.append(int(rng.integers(shortest, max(shortest, high) + 1)))
         compositions.append(Composition(actions, texts, lengths))
     return compositions
