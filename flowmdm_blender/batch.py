@@ -132,25 +132,37 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _run_as_extension(args, jobs: list[Job]) -> int:
-    """Install this repository as the `flowmdm` extension in a temporary user folder, then run there."""
-    if "bpy" in sys.modules:
-        raise RuntimeError("run the batch command in a fresh process: bpy was already imported")
-    user_folder = tempfile.mkdtemp(prefix="flowmdm-batch-")
-    os.environ["BLENDER_USER_RESOURCES"] = user_folder  # read when bpy is first imported
+    """Install this repository as the `flowmdm` extension, enable it, and run the jobs there.
+
+    In a fresh process the extension goes into a temporary Blender user folder (removed afterwards);
+    when bpy is already imported, into that session's own user extensions, as a link, for the run.
+    """
+    user_folder = None
+    if "bpy" not in sys.modules:
+        user_folder = tempfile.mkdtemp(prefix="flowmdm-batch-")
+        os.environ["BLENDER_USER_RESOURCES"] = user_folder  # read when bpy is first imported
     import bpy
     import addon_utils  # importable only after bpy
 
     repo = Path(bpy.utils.user_resource('EXTENSIONS')) / "user_default"
     repo.mkdir(parents=True, exist_ok=True)
     link = repo / "flowmdm"
-    link.symlink_to(REPO_ROOT, target_is_directory=True)
+    made_link = not os.path.lexists(link)
+    if made_link:
+        link.symlink_to(REPO_ROOT, target_is_directory=True)
+    was_enabled = EXTENSION_MODULE in bpy.context.preferences.addons
     try:
-        addon_utils.enable(EXTENSION_MODULE, default_set=True, handle_error=_raise)
+        if not was_enabled:
+            addon_utils.enable(EXTENSION_MODULE, default_set=True, handle_error=_raise)
         installed = importlib.import_module(f"{EXTENSION_MODULE}.flowmdm_blender.batch")
         return installed.run_jobs(args, [installed.Job(**vars(job)) for job in jobs])
     finally:
-        link.unlink()
-        shutil.rmtree(user_folder, ignore_errors=True)
+        if not was_enabled and user_folder is None:
+            addon_utils.disable(EXTENSION_MODULE, default_set=True)
+        if made_link:
+            link.unlink()
+        if user_folder is not None:
+            shutil.rmtree(user_folder, ignore_errors=True)
 
 
 def _raise(error):

@@ -124,3 +124,16 @@ def test_inside_blender_the_installed_extension_runs_the_batch_directly(tmp_path
     finally:
         bpy.ops.wm.read_homefile(use_empty=True)
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["a.blend", "b.blend"]
+
+
+def test_top_level_main_in_a_process_that_already_has_bpy(tmp_path, tiny_checkpoint_path, flowmdm_extension):
+    """`batch.main` imported as the top-level package reuses this session's enabled extension."""
+    import bpy
+
+    out = tmp_path / "walk.blend"
+    try:
+        assert batch.main([str(write_timeline(tmp_path / "walk.json")), "--out", str(out),
+                           "--checkpoint", tiny_checkpoint_path, "--steps", "2"]) == 0
+    finally:
+        bpy.ops.wm.read_homefile(use_empty=True)
+    assert out.is_file() and "bl_ext.user_default.flowmdm" in bpy.context.preferences.addons
