@@ -73,7 +73,7 @@ def _flat_feet(local: Tensor, ankle_extra: Tensor) -> Tensor:
     return local
 
 
-def _airborne_spans(airborne: np.ndarray) -> list[tuple[int, int]]:
+def airborne_spans(airborne: np.ndarray) -> list[tuple[int, int]]:
     """[start, end) frame ranges where airborne > 0.5."""
     flags = np.concatenate([[False], airborne > 0.5, [False]])
     edges = np.flatnonzero(flags[1:] != flags[:-1])
@@ -84,7 +84,7 @@ def _root_height(joints: Tensor, program: ClipProgram) -> Tensor:
     """Lowest foot joint on the floor; in flight the standing height is bridged and the arc added."""
     standing = -joints[:, FEET, 2].amin(dim=1)  # [T]
     height = standing.clone()
-    for start, end in _airborne_spans(program.airborne):
+    for start, end in airborne_spans(program.airborne):
         before, after = max(start - 1, 0), min(end, len(height) - 1)
         blend = torch.linspace(0.0, 1.0, end - start + 2, dtype=height.dtype)[1:-1]
         height[start:end] = standing[before] + blend * (standing[after] - standing[before])
@@ -104,11 +104,21 @@ def _root_horizontal(joints: Tensor, program: ClipProgram) -> Tensor:
     return torch.cat([torch.zeros_like(step[:1]), -step.cumsum(dim=0)], dim=0)
 
 
+def standing_heights(angles: np.ndarray) -> np.ndarray:
+    """Root height [N] that puts the lowest foot joint on the floor, for poses [N, 22, 3] (flat feet)."""
+    local = euler_to_matrix(torch.as_tensor(angles, dtype=torch.float32))
+    local = _flat_feet(local, torch.eye(3).expand(local.shape[0], 2, 3, 3))
+    local[:, 0] = _axis_rotation(torch.tensor(math.pi / 2), 0) @ local[:, 0]
+    joints = forward_kinematics(corpus_skeleton(), local, torch.zeros(local.shape[0], 3))
+    return (-joints[:, FEET, 2].amin(dim=1)).numpy().astype(np.float64)
+
+
 def realise(program: ClipProgram, heading0: float, start_xy=(0.0, 0.0)) -> tuple[Tensor, Tensor, Tensor]:
     """-> local rotmats [T, 22, 3, 3], translation [T, 3] (Z-up, m), joints [T, 22, 3] (float32).
 
     heading0 is the direction the body faces at frame 0, as an angle in the world XY plane
-    (0 = facing +X, pi/2 = facing +Y).
+    (0 = facing +X, pi/2 = facing +Y). float32 is plenty: the root integrates per-frame foot
+    displacements of millimetres to centimetres over at most a few hundred frames.
     """
     dtype = torch.float32
     local = euler_to_matrix(torch.as_tensor(program.angles, dtype=dtype))  # [T, 22, 3, 3]
@@ -124,4 +134,4 @@ def realise(program: ClipProgram, heading0: float, start_xy=(0.0, 0.0)) -> tuple
     horizontal = _root_horizontal(joints, program) + torch.as_tensor(start_xy, dtype=dtype)
     translation = torch.cat([horizontal, _root_height(joints, program)[:, None]], dim=1)
     joints = joints + translation[:, None, :]
-    return local.float(), translation.float(), joints.float()
+    return local, translation, joints

@@ -4,10 +4,12 @@ The flight time fixes the jump height (h = g T^2 / 8); the assembler lifts the b
 ballistic arc while `airborne` is set and keeps the feet planted (both, by their midpoint) on the
 ground, so take-off and landing happen on the same spot.
 """
+from functools import lru_cache
+
 import numpy as np
 
-from .assemble import leg_geometry
-from .poses import (ELBOW, GRAVITY, HIP, KNEE, PITCH, SHOULDER, ClipContext, ClipProgram, fit_schedule,
+from .assemble import airborne_spans, leg_geometry, standing_heights
+from .poses import (ELBOW, GRAVITY, HIP, KNEE, PITCH, SHOULDER, ClipContext, ClipProgram, ease, fit_schedule,
                     neutral_program, set_crouch, set_elbow, set_hip, set_shoulder, shoulder_abduction, track)
 
 
@@ -24,38 +26,93 @@ def _arm_flexion(angles: np.ndarray, side: str) -> np.ndarray:
     return -angles[:, SHOULDER[side], PITCH]
 
 
+@lru_cache(maxsize=1)
+def _crouch_table() -> tuple[np.ndarray, np.ndarray]:
+    """Standing root height for crouch depths 0..1 (decreasing), to invert height -> depth."""
+    depths = np.linspace(0.0, 1.0, 101)
+    angles = np.zeros((len(depths), 22, 3))
+    set_crouch(angles, depths)
+    return depths, standing_heights(angles)
+
+
+def _depth_for_height(height: np.ndarray) -> np.ndarray:
+    depths, heights = _crouch_table()
+    return np.interp(height, heights[::-1], depths[::-1])
+
+
+def _height_for_depth(depth: float) -> float:
+    depths, heights = _crouch_table()
+    return float(np.interp(depth, depths, heights))
+
+
 def jump(rng: np.random.Generator, ctx: ClipContext) -> ClipProgram:
-    """Crouch with the arms back, spring up swinging them forward, fly, land softly, stand up."""
+    """Crouch with the arms back, spring up swinging them forward, fly, land softly, stand up.
+
+    The pelvis height is planned first and the knees follow it: an eased dip, a push with constant
+    acceleration that reaches the take-off speed as the legs straighten, the ballistic flight, and
+    a landing that brakes from the same speed at constant deceleration. The pelvis velocity is
+    therefore continuous through take-off and landing.
+    """
     program = neutral_program(rng, ctx.n_frames)
     angles, t = program.angles, ctx.times
     start, end = ctx.core_seconds
     flight = 2.0 * np.sqrt(2.0 * rng.uniform(0.12, 0.35) / GRAVITY)
-    # crouch, push, flight, absorb, recover, pause
-    nominal = [rng.uniform(0.3, 0.45), rng.uniform(0.12, 0.18), flight, rng.uniform(0.15, 0.25),
-               rng.uniform(0.25, 0.4), rng.uniform(0.0, 0.3)]
-    count = max(1, int((end - start) // sum(nominal)))
-    phases = fit_schedule(nominal, (end - start) / count)
-    margin = ((end - start) - count * sum(phases)) / 2  # stand still before and after
-    dip, land_dip = rng.uniform(0.35, 0.6), rng.uniform(0.3, 0.5)
-    times, crouch, point = [start], [0.0], [0.0]
-    arm_times, arms = [start], [0.0]
+    dip, land_dip, extended = rng.uniform(0.35, 0.6), rng.uniform(0.3, 0.5), 0.03
+    stand, bottom, takeoff_height, landed = (_height_for_depth(d) for d in (0.0, dip, extended, land_dip))
+    crouch_time, recover_time, pause = rng.uniform(0.3, 0.45), rng.uniform(0.3, 0.45), rng.uniform(0.0, 0.3)
+    physics = lambda flight: [2 * (takeoff_height - bottom) / (0.5 * GRAVITY * flight), flight,
+                              2 * (takeoff_height - landed) / (0.5 * GRAVITY * flight)]
+    count = max(1, int((end - start) // (crouch_time + recover_time + pause + sum(physics(flight)))))
+    available = (end - start) / count
+    crouch_time, recover_time, pause = fit_schedule([crouch_time, recover_time, pause],
+                                                    max(0.5 * (crouch_time + recover_time), available - sum(physics(flight))))
+    while sum(physics(flight)) > available - crouch_time - recover_time - pause and flight > 0.2:
+        flight *= 0.95  # a short clip: jump lower (a lower jump also pushes for longer, hence the loop)
+    push, flight, absorb = physics(flight)
+    speed = 0.5 * GRAVITY * flight
+    period = crouch_time + push + flight + absorb + recover_time + pause
+    margin = max(0.0, ((end - start) - count * period) / 2)  # stand still before and after
+
+    height = np.full(len(t), stand)
+    flying = np.zeros(len(t), dtype=bool)
+    airtime = np.zeros(len(t))  # 0 -> 1 through each flight
+    times, point, arm_times, arms = [start], [0.0], [start], [0.0]
     for rep in range(count):
-        begin = start + margin + rep * sum(phases)
-        crouch_end = begin + phases[0]
-        takeoff = crouch_end + phases[1]
-        landing = takeoff + phases[2]
-        times += [begin, crouch_end, takeoff, takeoff + phases[2] / 2, landing,
-                  landing + phases[3], landing + phases[3] + phases[4]]
-        crouch += [0.0, dip, 0.0, 0.1, 0.03, land_dip, 0.0]
+        begin = start + margin + rep * period
+        crouch_end = begin + crouch_time
+        takeoff = crouch_end + push
+        landing = takeoff + flight
+        braked = landing + absorb
+        stood = braked + recover_time
+        phase = [(t >= begin) & (t < crouch_end), (t >= crouch_end) & (t < takeoff),
+                 (t >= takeoff) & (t < landing), (t >= landing) & (t < braked), (t >= braked) & (t < stood)]
+        height = np.select(phase, [
+            stand + (bottom - stand) * ease((t - begin) / crouch_time),
+            bottom + 0.5 * (speed / push) * (t - crouch_end) ** 2,
+            takeoff_height,
+            takeoff_height - speed * (t - landing) + 0.5 * (speed / absorb) * (t - landing) ** 2,
+            landed + (stand - landed) * ease((t - braked) / recover_time),
+        ], height)
+        flying |= phase[2]
+        airtime[phase[2]] = (t[phase[2]] - takeoff) / flight
+        height[phase[2]] += speed * (t[phase[2]] - takeoff) - 0.5 * GRAVITY * (t[phase[2]] - takeoff) ** 2
+        times += [takeoff + 0.3 * flight, takeoff + flight / 2, landing - 0.3 * flight]  # toes point high up
+        point += [0.0, 1.0, 0.0]
         # the arms swing back in the crouch and forward-up until the top of the flight
-        arm_times += [begin, crouch_end, takeoff + phases[2] / 2, landing + phases[3], landing + phases[3] + phases[4]]
+        arm_times += [begin, crouch_end, takeoff + flight / 2, braked, stood]
         arms += [0.0, -1.0, 1.0, 0.2, 0.0]
-        point += [0.0, 0.0, 0.5, 1.0, 0.0, 0.0, 0.0]
-        _add_flight(program, t, takeoff, phases[2])
     times.append(end)
-    crouch, point = (track(t, times, values + [0.0]) for values in (crouch, point))
+    point = track(t, times, point + [0.0])
     arms = track(t, arm_times + [end], arms + [0.0])
-    set_crouch(angles, crouch)
+    # The assembler bridges the standing height linearly across a flight and adds `lift`; give it
+    # the planned arc relative to that bridge, so the pelvis follows the plan exactly.
+    program.airborne = flying.astype(np.float64)
+    for first, stop in airborne_spans(program.airborne):
+        before, after = max(first - 1, 0), min(stop, len(t) - 1)
+        bridge = height[before] + np.linspace(0.0, 1.0, stop - first + 2)[1:-1] * (height[after] - height[before])
+        program.lift[first:stop] = height[first:stop] - bridge
+    tuck = 0.12 * np.sin(np.pi * airtime)  # knees draw up a little at the top of the flight
+    set_crouch(angles, np.where(flying, extended + tuck, _depth_for_height(height)))
     swing = np.radians(70.0) * arms + np.radians(40.0) * arms**2  # -30 deg back .. 110 deg up
     for side in ("left", "right"):
         set_shoulder(angles, side, abduction=shoulder_abduction(angles, side),
