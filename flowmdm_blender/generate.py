@@ -83,6 +83,11 @@ def trained_range(settings: Settings) -> TrainedRange:
     return TrainedRange(config.fps, config.min_segment_frames, config.max_segment_frames, config.max_total_frames)
 
 
+def selected_model_fps(prefs) -> float:
+    """The frame rate of the model the preferences select (timeline files are measured in it)."""
+    return trained_range(settings_from_preferences(prefs)).fps
+
+
 def snapshot_request(scene, settings: Settings) -> GenerationRequest:
     """Plain values for the worker; raises ValueError when the strips cannot be generated."""
     from .properties import read_strips, scene_fps

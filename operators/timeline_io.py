@@ -12,7 +12,7 @@ DEFAULT_SECONDS = 3.0
 def _model_fps(context) -> float:
     """The frame rate timeline files are measured in: the selected model's."""
     from ..flowmdm_blender import generate
-    return generate.trained_range(generate.settings_from_preferences(preferences.get(context))).fps
+    return generate.selected_model_fps(preferences.get(context))
 
 
 class FLOWMDM_OT_timeline_import(bpy.types.Operator, ImportHelper):

@@ -285,6 +285,7 @@ def test_panels_draw_existing_properties_and_operators_and_show_validation(flowm
     labels = layout.log["labels"]
     assert any("Strip 2 overlaps strip 1 by 31 frames" in text for text in labels)
     assert any("Strip 3 is too long" in text for text in labels)
+    assert "Scene 24 fps, model 30 fps: durations convert, keys are resampled" in labels
     assert {"flowmdm.strip_add", "flowmdm.strips_pack", "flowmdm.timeline_import", "flowmdm.strips_from_markers"} <= set(layout.log["operators"])
 
     job = bpy.context.window_manager.flowmdm_job

@@ -1,7 +1,7 @@
 """Sidebar panels (3D View and Dope Sheet/Timeline ▸ Sidebar ▸ FlowMDM): strips, generation, takes, jerk."""
 import bpy
 
-from .validation import scene_issues
+from .validation import fps_note, scene_issues
 
 CATEGORY = "FlowMDM"
 
@@ -35,6 +35,9 @@ def draw_strips(layout, context):
         row.prop(item, "duration")
         box.label(text=f"Frames {item.start}–{item.start + item.duration - 1} · {_seconds(item.duration, scene)}")
 
+    note = fps_note(context)
+    if note:
+        layout.label(text=note, icon='TIME')
     issues = scene_issues(context) if len(scene.flowmdm_strips) else []
     for issue in issues:
         layout.label(text=issue.message, icon='ERROR' if issue.level == "ERROR" else 'INFO')

@@ -4,6 +4,23 @@ from ..flowmdm_blender.properties import read_strips, scene_fps
 from ..flowmdm_blender.strips import StripIssue, TrainedRange, validate
 
 
+def model_fps(context) -> float | None:
+    """The selected model's frame rate, None without the engine."""
+    try:
+        from ..flowmdm_blender import generate
+        return generate.selected_model_fps(preferences.get(context))
+    except ImportError:
+        return None
+
+
+def fps_note(context) -> str | None:
+    """Say so when strip durations will be converted between the scene's and the model's fps."""
+    fps, scene = model_fps(context), scene_fps(context.scene)
+    if fps is None or abs(fps - scene) < 1e-6:
+        return None
+    return f"Scene {scene:g} fps, model {fps:g} fps: durations convert, keys are resampled"
+
+
 def scene_issues(context) -> list[StripIssue]:
     """Issues of the scene's strips against the selected model's trained range.
 
