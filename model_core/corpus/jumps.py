@@ -121,48 +121,117 @@ def jump(rng: np.random.Generator, ctx: ClipContext) -> ClipProgram:
     return program
 
 
-def jumping_jacks(rng: np.random.Generator, ctx: ClipContext) -> ClipProgram:
-    """Hop the feet apart while the arms swing overhead, hop them back together, repeat."""
-    program = neutral_program(rng, ctx.n_frames)
-    angles, t = program.angles, ctx.times
-    start, end = ctx.core_seconds
-    ground, flight = rng.uniform(0.15, 0.25), rng.uniform(0.3, 0.38)
-    prepare, settle = rng.uniform(0.2, 0.3), rng.uniform(0.25, 0.4)
-    cycles = max(1, int((end - start - prepare - settle) // (2 * (ground + flight))))
-    nominal = [prepare] + [flight, ground] * (2 * cycles - 1) + [flight, settle]
-    phases = fit_schedule(nominal, end - start)
-    spread, bounce = np.radians(rng.uniform(12, 18)), rng.uniform(0.15, 0.3)
-    clock = start + phases[0]
-    leg_times, legs = [start], [0.0]
-    arm_times = [start]
-    crouch_times, crouch = [start, start + phases[0] / 2, clock], [0.0, bounce, 0.0]
-    point_times, point = [start], [0.0]
-    for hop in range(2 * cycles):
-        takeoff, landing = clock, clock + phases[1 + 2 * hop]
-        apart = 1.0 if hop % 2 == 0 else 0.0
-        quarter = (landing - takeoff) / 4  # the feet move apart or together only high in the air
-        leg_times += [takeoff + quarter, landing - quarter]
-        legs += [1.0 - apart, apart]
-        arm_times += [takeoff - 0.4 * phases[2 * hop], landing + 0.4 * phases[2 + 2 * hop]]  # also on the ground
-        point_times += [takeoff, (takeoff + landing) / 2, landing]
-        point += [0.0, 1.0, 0.0]
-        _add_flight(program, t, takeoff, landing - takeoff)
-        after = phases[2 + 2 * hop]  # ground time (or the final settle)
-        crouch_times += [landing, landing + after / 2, landing + after]
-        crouch += [0.03, bounce, 0.0]
-        clock = landing + after
-    legs_apart = track(t, leg_times + [end], legs + [0.0])
-    set_crouch(angles, track(t, crouch_times, crouch))
-    arms_up = track(t, arm_times + [end], legs + [0.0])
-    overhead = np.radians(rng.uniform(155, 175))
+def _hermite(t: np.ndarray, t0: float, t1: float, z0: float, v0: float, z1: float, v1: float) -> np.ndarray:
+    """Cubic from (t0, z0, slope v0) to (t1, z1, slope v1)."""
+    span = t1 - t0
+    x = (t - t0) / span
+    h00, h10, h01, h11 = 2 * x**3 - 3 * x**2 + 1, x**3 - 2 * x**2 + x, -2 * x**3 + 3 * x**2, x**3 - x**2
+    return h00 * z0 + h10 * span * v0 + h01 * z1 + h11 * span * v1
+
+
+def _set_jack_legs(angles: np.ndarray, depth: np.ndarray, apart: np.ndarray, spread: float) -> None:
+    """Crouch to `depth` with the feet `apart` (0 together .. 1 = legs rolled out by `spread`)."""
+    set_crouch(angles, depth)
     for side, sign in (("left", 1.0), ("right", -1.0)):
         # The roll acts before the hip flexion, on the leg's extent along the thigh; the knee bend
         # shortens that extent, so the roll grows to keep each foot where it landed.
         thigh, shin = leg_geometry()[side][:2]
         knee = angles[:, KNEE[side], PITCH]
         shortening = (thigh + shin) / (thigh + shin * np.cos(knee))
-        lateral = np.arcsin(np.clip(shortening * np.sin(spread * legs_apart), -1.0, 1.0))
+        lateral = np.arcsin(np.clip(shortening * np.sin(spread * apart), -1.0, 1.0))
         set_hip(angles, side, flexion=-angles[:, HIP[side], PITCH], lateral=sign * lateral)
+
+
+def _jack_depth(height: np.ndarray, apart: np.ndarray, spread: float) -> np.ndarray:
+    """Crouch depth that gives each frame its planned standing height, for its feet spread."""
+    depths, levels = np.linspace(0.0, 1.0, 41), np.linspace(0.0, 1.0, 5)
+    grid_depth, grid_apart = np.meshgrid(depths, levels, indexing="ij")
+    angles = np.zeros((grid_depth.size, 22, 3))
+    _set_jack_legs(angles, grid_depth.ravel(), grid_apart.ravel(), spread)
+    heights = standing_heights(angles).reshape(len(depths), len(levels))
+    per_level = np.stack([np.interp(height, heights[::-1, k], depths[::-1]) for k in range(len(levels))], axis=1)
+    return np.array([np.interp(a, levels, row) for a, row in zip(apart, per_level)])
+
+
+def jumping_jacks(rng: np.random.Generator, ctx: ClipContext) -> ClipProgram:
+    """Hop the feet apart while the arms swing overhead, hop them back together, repeat.
+
+    As in `jump`, the pelvis height is planned (cubic pushes and landings that meet each flight's
+    ballistic take-off and touch-down speeds) and the knees follow it.
+    """
+    program = neutral_program(rng, ctx.n_frames)
+    angles, t = program.angles, ctx.times
+    start, end = ctx.core_seconds
+    ground, flight = rng.uniform(0.2, 0.28), rng.uniform(0.27, 0.32)
+    prepare, settle = rng.uniform(0.3, 0.4), rng.uniform(0.4, 0.5)
+    cycles = max(1, int(round((end - start - prepare - settle) / (2 * (ground + flight)))))
+    if cycles > 1 and prepare + settle + 2 * cycles * (ground + flight) > 1.15 * (end - start):
+        cycles -= 1  # rather stand a moment than hop much faster than chosen
+    nominal = [prepare] + [flight, ground] * (2 * cycles - 1) + [flight, settle]
+    phases = fit_schedule(nominal, end - start)
+    start += max(0.0, (end - start) - sum(phases)) / 2  # centre the routine in the clip
+    spread, dip, extended = np.radians(rng.uniform(12, 18)), rng.uniform(0.2, 0.3), 0.03
+
+    # Hop schedule: (take-off, landing, feet apart after landing)
+    hops, clock = [], start + phases[0]
+    for hop in range(2 * cycles):
+        hops.append((clock, clock + phases[1 + 2 * hop], 1.0 if hop % 2 == 0 else 0.0))
+        clock += phases[1 + 2 * hop] + phases[2 + 2 * hop]
+    leg_times, legs, arm_times, point_times, point = [start], [0.0], [start], [start], [0.0]
+    for index, (takeoff, landing, apart) in enumerate(hops):
+        quarter = (landing - takeoff) / 4  # the feet move apart or together only high in the air
+        leg_times += [takeoff + quarter, landing - quarter]
+        legs += [1.0 - apart, apart]
+        arm_times += [takeoff - 0.4 * phases[2 * index], landing + 0.4 * phases[2 + 2 * index]]  # also on the ground
+        point_times += [takeoff + 0.3 * (landing - takeoff), (takeoff + landing) / 2, landing - 0.3 * (landing - takeoff)]
+        point += [0.0, 1.0, 0.0]
+    legs_apart = track(t, leg_times + [end], legs + [0.0])
+    arms_up = track(t, arm_times + [end], legs + [0.0])
+
+    # Pelvis plan: standing heights come from the pose table, the flights are ballistic.
+    def standing(depth: float, apart: float) -> float:
+        pose = np.zeros((1, 22, 3))
+        _set_jack_legs(pose, np.array([depth]), np.array([apart]), spread)
+        return float(standing_heights(pose)[0])
+
+    stand = standing(0.0, 0.0)
+    height, flying, airtime = np.full(len(t), stand), np.zeros(len(t), dtype=bool), np.zeros(len(t))
+    velocities = []
+    for takeoff, landing, apart in hops:
+        up, down = standing(extended, 1.0 - apart), standing(extended, apart)
+        duration = landing - takeoff
+        rise = (down - up) / duration + 0.5 * GRAVITY * duration  # take-off speed that lands at `down`
+        inside = (t >= takeoff) & (t < landing)
+        tau = t[inside] - takeoff
+        height[inside] = up + rise * tau - 0.5 * GRAVITY * tau**2
+        flying |= inside
+        airtime[inside] = tau / duration
+        velocities.append((up, rise, down, rise - GRAVITY * duration))
+    crouch_start, crouch_end = start, start + 0.6 * phases[0]
+    bottom = standing(dip, 0.0)
+    segments = [(crouch_end, hops[0][0], bottom, 0.0, velocities[0][0], velocities[0][1])]
+    for (_, landing, _), (next_takeoff, _, _), arrival, departure in zip(hops, hops[1:], velocities, velocities[1:]):
+        segments.append((landing, next_takeoff, arrival[2], arrival[3], departure[0], departure[1]))
+    last_landing, absorbed = hops[-1][1], hops[-1][1] + 0.5 * phases[-1]
+    segments.append((last_landing, absorbed, velocities[-1][2], velocities[-1][3], bottom, 0.0))
+    for t0, t1, z0, v0, z1, v1 in segments:
+        inside = (t >= t0) & (t < t1)
+        height[inside] = _hermite(t[inside], t0, t1, z0, v0, z1, v1)
+    dipping = (t >= crouch_start) & (t < crouch_end)
+    height[dipping] = stand + (bottom - stand) * ease((t[dipping] - crouch_start) / (crouch_end - crouch_start))
+    stood = absorbed + 0.5 * phases[-1]
+    rising = (t >= absorbed) & (t < stood)
+    height[rising] = bottom + (stand - bottom) * ease((t[rising] - absorbed) / (stood - absorbed))
+
+    program.airborne = flying.astype(np.float64)
+    for first, stop in airborne_spans(program.airborne):
+        before, after = max(first - 1, 0), min(stop, len(t) - 1)
+        bridge = height[before] + np.linspace(0.0, 1.0, stop - first + 2)[1:-1] * (height[after] - height[before])
+        program.lift[first:stop] = height[first:stop] - bridge
+    depth = np.where(flying, extended + 0.1 * np.sin(np.pi * airtime), _jack_depth(height, legs_apart, spread))
+    _set_jack_legs(angles, depth, legs_apart, spread)
+    overhead = np.radians(rng.uniform(155, 175))
+    for side in ("left", "right"):
         hang = shoulder_abduction(angles, side)
         set_shoulder(angles, side, abduction=hang + arms_up * (overhead - hang), flexion=_arm_flexion(angles, side))
         flexion = angles[:, ELBOW[side], 1] * (-1.0 if side == "left" else 1.0)

@@ -16,8 +16,11 @@ or +e (right); elbow "up" flexion u (forearm raised with the arm held sideways) 
 or -u (right).
 """
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
+
+from ..skeleton import default_skeleton
 
 FPS = 30
 GRAVITY = 9.81  # m/s^2, for ballistic jumps
@@ -146,18 +149,54 @@ def neutral_program(rng: np.random.Generator, n_frames: int) -> ClipProgram:
     )
 
 
+@lru_cache(maxsize=1)
+def _sagittal_legs() -> dict[str, tuple[float, float, float, float]]:
+    """Per leg, in the side view of the rest pose: thigh and shin lengths and their forward angles."""
+    rest = default_skeleton().rest_joints.double().numpy()
+    legs = {}
+    for side in SIDES:
+        thigh, shin = rest[KNEE[side]] - rest[HIP[side]], rest[ANKLE[side]] - rest[KNEE[side]]
+        legs[side] = (float(np.hypot(thigh[1], thigh[2])), float(np.hypot(shin[1], shin[2])),
+                      float(np.arctan2(thigh[2], -thigh[1])), float(np.arctan2(shin[2], -shin[1])))
+    return legs
+
+
+def _ankle_from_hip(side: str, flexion: np.ndarray, knee: np.ndarray) -> np.ndarray:
+    """Side-view ankle position (forward, down) [..., 2] relative to the hip for pitch-only legs."""
+    thigh, shin, thigh_angle, shin_angle = _sagittal_legs()[side]
+    upper, lower = thigh_angle + flexion, shin_angle + flexion - knee
+    return np.stack([thigh * np.sin(upper) + shin * np.sin(lower), thigh * np.cos(upper) + shin * np.cos(lower)], -1)
+
+
+def _leg_for_ankle(side: str, ankle: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Hip and knee flexion that put this leg's ankle at the side-view (forward, down) position."""
+    thigh, shin, thigh_angle, shin_angle = _sagittal_legs()[side]
+    reach = np.hypot(ankle[..., 0], ankle[..., 1])
+    bend = np.arccos(np.clip((reach**2 - thigh**2 - shin**2) / (2 * thigh * shin), -1.0, 1.0))
+    line = np.arctan2(ankle[..., 0], ankle[..., 1])
+    upper = line + np.arctan2(shin * np.sin(bend), thigh + shin * np.cos(bend))
+    return upper - thigh_angle, bend - (thigh_angle - shin_angle)
+
+
 def set_crouch(angles: np.ndarray, depth) -> None:
     """Bend both legs with flat feet, knees over the toes, pelvis and trunk tipped forward.
 
-    depth 0 = standing, 1 = thighs about horizontal. Adds to the trunk and sets the legs.
+    depth 0 = standing, 1 = thighs about horizontal. Adds to the trunk and sets the legs. The
+    SMPL legs differ in length by a centimetre or two, so the right leg is solved to move its ankle
+    exactly as the left one moves: both feet then stay planted under a symmetric crouch.
     """
     depth = np.asarray(depth)
     thigh = np.radians(95.0) * depth  # thigh's forward angle from hanging straight down
     pelvis_tilt = 0.25 * thigh
     angles[:, PELVIS, PITCH] += pelvis_tilt
-    for side in SIDES:
-        set_hip(angles, side, flexion=thigh + pelvis_tilt)  # relative to the tilted pelvis
-        set_knee(angles, side, thigh + np.radians(25.0) * depth)
+    flexion, knee = thigh + pelvis_tilt, thigh + np.radians(25.0) * depth  # relative to the pelvis
+    set_hip(angles, "left", flexion=flexion)
+    set_knee(angles, "left", knee)
+    zero = np.zeros_like(flexion)
+    moved = _ankle_from_hip("left", flexion, knee) - _ankle_from_hip("left", zero, zero)
+    right_flexion, right_knee = _leg_for_ankle("right", _ankle_from_hip("right", zero, zero) + moved)
+    set_hip(angles, "right", flexion=right_flexion)
+    set_knee(angles, "right", right_knee)
     lean_trunk(angles, forward=np.radians(15.0) * depth)
 
 
