@@ -13,8 +13,8 @@ FEET = [7, 8, 10, 11]
 GAITS = [name for name, spec in ACTIONS.items() if spec.gait]
 AIRBORNE = ["jump in place", "jumping jacks"]
 # Measured over 40 seeds per action (seeds 1000-1039): the worst clip of any action scored
-# 0.039 m/s (turns and runs; mean 0.007-0.018), while a planted foot dragged at walking pace
-# scores ~1 m/s. 0.05 m/s leaves room for other seeds without hiding a real regression.
+# 0.040 m/s (a run; per-action means 0.001-0.019 m/s), while a planted foot dragged at walking
+# pace scores ~1 m/s. 0.05 m/s leaves room for other seeds without hiding a real regression.
 SKATING_BOUND = 0.05
 
 
