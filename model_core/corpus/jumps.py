@@ -1,8 +1,10 @@
 """Jumps: jumping in place and jumping jacks, with ballistic flight.
 
-The flight time fixes the jump height (h = g T^2 / 8); the assembler lifts the body along the
-ballistic arc while `airborne` is set and keeps the feet planted (both, by their midpoint) on the
-ground, so take-off and landing happen on the same spot.
+The pelvis height is planned first: on the ground it dips and pushes off (or lands and brakes) so
+that its vertical speed meets the flight's ballistic take-off and touch-down speeds; in the air it
+follows the parabola (flight time T gives height g T^2 / 8). The knees then follow the plan: a
+table of standing heights by crouch depth turns each planned height into a depth. The assembler
+keeps both feet planted by their midpoint, so take-off and landing happen on the same spot.
 """
 from functools import lru_cache
 
@@ -11,15 +13,6 @@ import numpy as np
 from .assemble import airborne_spans, leg_geometry, standing_heights
 from .poses import (ELBOW, GRAVITY, HIP, KNEE, PITCH, SHOULDER, ClipContext, ClipProgram, ease, fit_schedule,
                     neutral_program, set_crouch, set_elbow, set_hip, set_shoulder, shoulder_abduction, track)
-
-
-def _add_flight(program: ClipProgram, t: np.ndarray, takeoff: float, duration: float) -> None:
-    """Mark frames strictly inside (takeoff, takeoff + duration) airborne, with the ballistic lift."""
-    tau = t - takeoff
-    inside = (tau > 0) & (tau < duration)
-    speed = 0.5 * GRAVITY * duration  # take-off vertical speed for this flight time
-    program.lift[inside] = speed * tau[inside] - 0.5 * GRAVITY * tau[inside] ** 2
-    program.airborne[inside] = 1.0
 
 
 def _arm_flexion(angles: np.ndarray, side: str) -> np.ndarray:
@@ -45,6 +38,19 @@ def _height_for_depth(depth: float) -> float:
     return float(np.interp(depth, depths, heights))
 
 
+def _set_flights(program: ClipProgram, height: np.ndarray, flying: np.ndarray) -> None:
+    """Hand the planned pelvis height in flight to the assembler.
+
+    The assembler bridges the standing height linearly across each flight and adds `lift`; giving
+    it the plan relative to that bridge makes the pelvis follow the plan exactly.
+    """
+    program.airborne = flying.astype(np.float64)
+    for first, stop in airborne_spans(program.airborne):
+        before, after = max(first - 1, 0), min(stop, len(height) - 1)
+        bridge = height[before] + np.linspace(0.0, 1.0, stop - first + 2)[1:-1] * (height[after] - height[before])
+        program.lift[first:stop] = height[first:stop] - bridge
+
+
 def jump(rng: np.random.Generator, ctx: ClipContext) -> ClipProgram:
     """Crouch with the arms back, spring up swinging them forward, fly, land softly, stand up.
 
@@ -60,8 +66,13 @@ def jump(rng: np.random.Generator, ctx: ClipContext) -> ClipProgram:
     dip, land_dip, extended = rng.uniform(0.35, 0.6), rng.uniform(0.3, 0.5), 0.03
     stand, bottom, takeoff_height, landed = (_height_for_depth(d) for d in (0.0, dip, extended, land_dip))
     crouch_time, recover_time, pause = rng.uniform(0.3, 0.45), rng.uniform(0.3, 0.45), rng.uniform(0.0, 0.3)
-    physics = lambda flight: [2 * (takeoff_height - bottom) / (0.5 * GRAVITY * flight), flight,
-                              2 * (takeoff_height - landed) / (0.5 * GRAVITY * flight)]
+
+    def physics(flight: float) -> list[float]:
+        """Push, flight and braking durations: pushing over a distance d up to the take-off
+        speed v at constant acceleration takes 2 d / v, and braking likewise."""
+        speed = 0.5 * GRAVITY * flight
+        return [2 * (takeoff_height - bottom) / speed, flight, 2 * (takeoff_height - landed) / speed]
+
     count = max(1, int((end - start) // (crouch_time + recover_time + pause + sum(physics(flight)))))
     available = (end - start) / count
     crouch_time, recover_time, pause = fit_schedule([crouch_time, recover_time, pause],
@@ -104,13 +115,7 @@ def jump(rng: np.random.Generator, ctx: ClipContext) -> ClipProgram:
     times.append(end)
     point = track(t, times, point + [0.0])
     arms = track(t, arm_times + [end], arms + [0.0])
-    # The assembler bridges the standing height linearly across a flight and adds `lift`; give it
-    # the planned arc relative to that bridge, so the pelvis follows the plan exactly.
-    program.airborne = flying.astype(np.float64)
-    for first, stop in airborne_spans(program.airborne):
-        before, after = max(first - 1, 0), min(stop, len(t) - 1)
-        bridge = height[before] + np.linspace(0.0, 1.0, stop - first + 2)[1:-1] * (height[after] - height[before])
-        program.lift[first:stop] = height[first:stop] - bridge
+    _set_flights(program, height, flying)
     tuck = 0.12 * np.sin(np.pi * airtime)  # knees draw up a little at the top of the flight
     set_crouch(angles, np.where(flying, extended + tuck, _depth_for_height(height)))
     swing = np.radians(70.0) * arms + np.radians(40.0) * arms**2  # -30 deg back .. 110 deg up
@@ -222,12 +227,7 @@ def jumping_jacks(rng: np.random.Generator, ctx: ClipContext) -> ClipProgram:
     stood = absorbed + 0.5 * phases[-1]
     rising = (t >= absorbed) & (t < stood)
     height[rising] = bottom + (stand - bottom) * ease((t[rising] - absorbed) / (stood - absorbed))
-
-    program.airborne = flying.astype(np.float64)
-    for first, stop in airborne_spans(program.airborne):
-        before, after = max(first - 1, 0), min(stop, len(t) - 1)
-        bridge = height[before] + np.linspace(0.0, 1.0, stop - first + 2)[1:-1] * (height[after] - height[before])
-        program.lift[first:stop] = height[first:stop] - bridge
+    _set_flights(program, height, flying)
     depth = np.where(flying, extended + 0.1 * np.sin(np.pi * airtime), _jack_depth(height, legs_apart, spread))
     _set_jack_legs(angles, depth, legs_apart, spread)
     overhead = np.radians(rng.uniform(155, 175))

@@ -30,7 +30,6 @@ HIP = {"left": 1, "right": 2}
 KNEE = {"left": 4, "right": 5}
 ANKLE = {"left": 7, "right": 8}
 FOOT = {"left": 10, "right": 11}
-COLLAR = {"left": 13, "right": 14}
 SHOULDER = {"left": 16, "right": 17}
 ELBOW = {"left": 18, "right": 19}
 WRIST = {"left": 20, "right": 21}
