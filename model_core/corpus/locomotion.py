@@ -27,12 +27,12 @@ class GaitStyle:
 
     freq: float  # leg cycles (two steps) per second
     beta: float  # stance fraction of the cycle
-    stride: float  # hip flexion amplitude (forward/backward gaits)
-    lateral: float  # hip sideways range (side steps)
+    stride: float  # swing of the hip-to-ankle line either side of plumb (forward/backward gaits)
+    lateral: float  # sideways range of the hip-to-ankle line per step (side steps)
     stance_knee: float
     swing_knee: float
     lean: float
-    arm_swing: float  # shoulder flexion per radian of the opposite hip's flexion
+    arm_swing: float  # shoulder swing amplitude, as a multiple of `stride`
     elbow: float
     direction: str  # "forward", "backward", "left", "right" (side steps) or "turn"
     turn: float = 0.0  # total heading change for turns (+ = left)
