@@ -169,7 +169,7 @@ def print_speed_table(demo: Demo, repeats: int) -> None:
     for variant, result in results.items():
         deviation = max(float((result["outputs"][a] - reference[a]).abs().max()) for a in (True, False))
         label = variant.replace("auto", f"auto={resolve_precision('auto', 'cpu').name}")
-        row = f"{demo.name:<13}{label:<18}{result['seconds'][True]:>9.3f}{result['seconds'][False]:>9.3f}"
+        row = f"{demo.name:<13}{label:<20}{result['seconds'][True]:>9.3f}{result['seconds'][False]:>9.3f}"
         for steps, width in ((1000, 11), (50, 10)):
             total = chain_seconds(result["seconds"], steps, demo.bpe_fraction)
             row += f"{total / steps:>{width}.3f}{demo.frames / total:>10.2f}"
@@ -214,7 +214,7 @@ def run(quick: bool) -> None:
           f"is timed once on timelines over {NAIVE_TIMED_ONCE_ABOVE} frames.")
     print("naive = full TxT masked attention + two unbatched guidance passes (fp32), the baseline; efficient = "
           "banded attention + one batched guidance pass.\n")
-    header = (f"{'timeline':<13}{'variant':<18}{'APE s':>9}{'RPE s':>9}{'1000:s/st':>11}{'frames/s':>10}"
+    header = (f"{'timeline':<13}{'variant':<20}{'APE s':>9}{'RPE s':>9}{'1000:s/st':>11}{'frames/s':>10}"
               f"{'50:s/st':>10}{'frames/s':>10}{'speedup':>9}{'cpu-sp.':>9}{'peak MB':>9}{'max|dx0|':>11}")
     print(header)
     print("-" * len(header))
