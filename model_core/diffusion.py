@@ -93,8 +93,13 @@ def kept_timesteps(num_timesteps: int, spec: int | str) -> list[int]:
         raise ValueError(f"steps must be between 1 and {num_timesteps}, got {count}")
     if count == 1:
         return [0]
-    stride = (num_timesteps - 1) / (count - 1)
-    return [round(k * stride) for k in range(count)]
+    # Accumulate the stride in a float as guided-diffusion does: at exact .5 ties, k * stride and the
+    # running sum round differently (e.g. 21 steps keep 499, not 500).
+    stride, position, kept = (num_timesteps - 1) / (count - 1), 0.0, []
+    for _ in range(count):
+        kept.append(round(position))
+        position += stride
+    return kept
 
 
 def respace(alphas_cumprod: torch.Tensor, spec: int | str) -> Schedule:

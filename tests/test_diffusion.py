@@ -130,3 +130,11 @@ def test_q_sample_accepts_one_index_per_batch_element():
     x_t = diffusion.q_sample(schedule, x0, torch.tensor([0, 999]), noise)
     assert x_t[0, 0, 0].item() == pytest.approx(math.sqrt(schedule.alphas_cumprod[0]), rel=1e-6)
     assert x_t[1, 0, 0].item() == pytest.approx(math.sqrt(schedule.alphas_cumprod[999]), rel=1e-6, abs=1e-12)
+
+
+def test_respacing_rounds_like_guided_diffusion_at_half_ties():
+    """guided-diffusion sums the float stride; at .5 ties that differs from round(k * stride)."""
+    kept_timesteps = diffusion.kept_timesteps
+    assert kept_timesteps(1000, 21)[10] == 499
+    assert kept_timesteps(1000, 31)[15] == 500
+    assert kept_timesteps(1000, 50) == [round(k * 999 / 49) for k in range(50)]
