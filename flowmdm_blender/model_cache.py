@@ -24,7 +24,7 @@ def get_model(checkpoint: str, clip_path: str | None, device: str):
     from .engine import submodule
 
     if not checkpoint or not os.path.isfile(checkpoint):
-        raise FileNotFoundError(f"Checkpoint not found: '{checkpoint}'. Choose a model file in the FlowMDM preferences.")
+        raise FileNotFoundError(f"Checkpoint not found: '{checkpoint}'. Choose a model file in the FlowMDM preferences (batch: --checkpoint).")
     key = (os.path.realpath(checkpoint), os.path.realpath(clip_path) if clip_path else "", device)
     with _lock:
         if key not in _cache:
