@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import gc
 import os
+import sys
 import threading
 
 _lock = threading.Lock()
@@ -54,9 +55,8 @@ def free_model() -> bool:
         had = bool(_cache)
         _cache.clear()
     gc.collect()
-    try:
-        import torch
-    except ImportError:
+    torch = sys.modules.get("torch")  # never import torch here: unregister may run at interpreter exit
+    if torch is None:
         return had
     if torch.cuda.is_available():
         torch.cuda.empty_cache()
