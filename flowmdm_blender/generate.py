@@ -102,7 +102,7 @@ def snapshot_request(scene, settings: Settings) -> GenerationRequest:
 
 @dataclass
 class Result:
-    motion: object  # model_core.compose.Motion
+    motion: object  # model_core.composition.Motion
     frame_start: int  # scene frame of the first strip
 
 
@@ -112,7 +112,7 @@ def run_request(request: GenerationRequest, progress: Callable[[int, int], None]
     device = model_cache.resolve_device(settings.device)
     model = model_cache.get_model(settings.checkpoint, settings.clip_path, device)
     segments, frame_start = model_segments(request.strips, request.scene_fps, model.config.fps)
-    motion = submodule("compose").compose(
+    motion = submodule("composition").compose(
         model, segments, steps=settings.steps, guidance=settings.guidance, bpe_fraction=settings.bpe_fraction,
         seed=request.seed, device=device, progress=progress, cancel=cancel)
     return Result(motion=motion, frame_start=frame_start)
@@ -130,7 +130,7 @@ def apply_result(scene, request: GenerationRequest, result: Result):
 
 
 def cancelled_error() -> type[BaseException]:
-    return submodule("compose").Cancelled
+    return submodule("composition").Cancelled
 
 
 def generate_blocking(scene, settings, on_progress: Callable[[jobs.Progress], None] | None = None):

@@ -17,7 +17,7 @@ _cache: dict[tuple[str, str, str], object] = {}
 def resolve_device(choice: str) -> str:
     """'auto' → the best available device; 'cpu', 'cuda', 'cuda:N', 'mps' are checked (ValueError)."""
     from .engine import submodule
-    return str(submodule("compose").resolve_device(choice or "auto"))
+    return str(submodule("composition").resolve_device(choice or "auto"))
 
 
 def get_model(checkpoint: str, clip_path: str | None, device: str):

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import torch
 
-from .compose import chain_schedule
+from .composition import chain_schedule
 from .config import FlowMDMConfig
 from .denoiser import FlowMDM
 from .precision import resolve_precision

@@ -58,7 +58,7 @@ def run_compose(args: argparse.Namespace) -> None:
     from tqdm import tqdm
 
     from .checkpoint import load_model
-    from .compose import compose, resolve_device
+    from .composition import compose, resolve_device
 
     device = resolve_device(args.device)
     checkpoint = args.checkpoint if args.checkpoint is not None else default_checkpoint()

@@ -182,7 +182,7 @@ local = rotations.axis_angle_to_matrix(aa)
 local[:, 0] = rotations.axis_angle_to_matrix(torch.tensor([np.pi / 2, 0.0, 0.0], dtype=torch.float64)) @ local[:, 0]
 translation = torch.zeros(frames, 3, dtype=torch.float64)
 joints = skeleton.forward_kinematics(skeleton.default_skeleton(), local, translation)
-motion = engine.submodule("compose").Motion(
+motion = engine.submodule("composition").Motion(
     features=np.zeros((frames, 135), np.float32), joints=joints.numpy(), rotations=local.numpy(),
     translation=translation.numpy(), fps=30.0, lengths=[10, 10], texts=["a", "b"], boundaries=[10], dataset="babel")
 scene = bpy.context.scene

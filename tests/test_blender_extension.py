@@ -73,7 +73,7 @@ def test_builder_validates_the_zip_and_leaves_dev_files_out(built_zip):
     assert check.returncode == 0, check.stdout + check.stderr
     names = zipfile.ZipFile(built_zip).namelist()
     for required in ("blender_manifest.toml", "__init__.py", "flowmdm_blender/generate.py", "operators/generate.py",
-                     "ui/panels.py", "model_core/compose.py"):
+                     "ui/panels.py", "model_core/composition.py"):
         assert required in names
     for name in names:
         top = name.split("/")[0]

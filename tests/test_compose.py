@@ -1,14 +1,15 @@
 import threading
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
 from model_factory import tiny_model
-from model_core import compose as compose_module
+from model_core import composition as compose_module
 from model_core.codecs import BabelCodec, HumanMLCodec, to_z_up
-from model_core.compose import Cancelled, Motion, compose, resolve_device
+from model_core.composition import Cancelled, Motion, compose, resolve_device
 from model_core.skeleton import default_skeleton, forward_kinematics
 from model_core.text import LearnedTextConfig, LearnedTextEncoder
 
@@ -88,7 +89,7 @@ def test_progress_and_cancel(babel_model):
     token.set()
     with pytest.raises(Cancelled):
         compose(babel_model, SEGMENTS, steps=5, cancel=token)
-    assert compose_module.Cancelled is Cancelled and compose.Cancelled is Cancelled
+    assert compose_module.Cancelled is Cancelled
 
 
 def test_the_model_keeps_its_training_mode(babel_model):
@@ -165,3 +166,22 @@ def test_motion_npz_round_trip_with_and_without_rotations(tmp_path, babel_model)
     joints_only.save_npz(tmp_path / "j.npz")
     back = Motion.load_npz(tmp_path / "j.npz")
     assert back.rotations is None and back.translation is None and back.boundaries == []
+
+
+def test_package_exports_the_public_api():
+    import model_core
+    from model_core.checkpoint import load_model
+
+    assert model_core.load_model is load_model
+    assert model_core.compose is compose and model_core.Motion is Motion and model_core.Cancelled is Cancelled
+
+
+def test_importing_the_package_does_not_import_torch():
+    """The extension registers (and offers to install torch) before torch exists."""
+    import subprocess
+    import sys
+
+    code = "import sys, model_core; print('torch' in sys.modules)"
+    repo = Path(__file__).resolve().parents[1]
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=repo)
+    assert out.stdout.strip() == "False"

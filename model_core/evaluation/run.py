@@ -13,7 +13,7 @@ from typing import Callable
 
 import numpy as np
 
-from ..compose import compose
+from ..composition import compose
 from ..corpus.quality import FOOT_JOINTS, foot_skating
 from .reference import RealReference, segment_features
 from .scenarios import Composition

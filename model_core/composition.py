@@ -215,7 +215,3 @@ def compose(model, segments, steps: int = 50, guidance: float | None = None,
                   rotations=rotations.float().numpy(), translation=translation.float().numpy(),
                   fps=float(config.fps), lengths=lengths, texts=texts,
                   boundaries=np.cumsum(lengths)[:-1].tolist(), dataset=config.dataset)
-
-
-# `model_core.compose.Cancelled` keeps working even where the package re-exports compose() itself.
-compose.Cancelled = Cancelled
