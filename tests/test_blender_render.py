@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from flowmdm_blender import apply, render
-from test_blender_keyframes import synthetic_motion
+from motion_factory import synthetic_motion
 
 pytestmark = pytest.mark.blender
 

@@ -7,7 +7,7 @@ import pytest
 
 from flowmdm_blender import apply, jerk_colors, takes, trajectories
 from model_core import metrics
-from test_blender_keyframes import fk, synthetic_motion
+from motion_factory import fk, synthetic_motion
 
 pytestmark = pytest.mark.blender
 

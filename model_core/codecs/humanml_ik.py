@@ -9,7 +9,7 @@ identity, every chain restarts from the root, and all quaternion arithmetic runs
 import torch
 from torch import Tensor
 
-from ..rotations import quaternion_invert, quaternion_multiply, quaternion_apply
+from ..rotations import quaternion_apply, quaternion_multiply
 
 NUM_JOINTS = 22
 KINEMATIC_CHAIN = ((0, 2, 5, 8, 11), (0, 1, 4, 7, 10), (0, 3, 6, 9, 12, 15), (9, 14, 17, 19, 21),
