@@ -61,3 +61,14 @@ def tiny_checkpoint_path(tmp_path_factory):
     model = tiny_model(seed=0)
     model.text_encoder = LearnedTextEncoder(LearnedTextConfig(dim=32, layers=1, heads=2, ff_size=64)).eval()
     return str(write_own_checkpoint(tmp_path_factory.mktemp("tiny-ckpt") / "tiny.pt", model))
+
+
+@pytest.fixture
+def scene_30fps():
+    """An empty file whose scene runs at 30 fps, the demo and Babel models' rate (no extension needed)."""
+    import bpy
+
+    bpy.ops.wm.read_homefile(use_empty=True)
+    scene = bpy.context.scene
+    scene.render.fps, scene.render.fps_base = 30, 1.0
+    yield scene

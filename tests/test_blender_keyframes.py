@@ -11,11 +11,8 @@ from motion_factory import fk, synthetic_motion
 pytestmark = pytest.mark.blender
 
 @pytest.fixture(autouse=True)
-def scene():
-    bpy.ops.wm.read_homefile(use_empty=True)
-    scene = bpy.context.scene
-    scene.render.fps, scene.render.fps_base = 30, 1.0
-    yield scene
+def scene(scene_30fps):
+    return scene_30fps
 
 
 def world_heads(scene, ob, frame):

@@ -13,11 +13,8 @@ pytestmark = pytest.mark.blender
 
 
 @pytest.fixture(autouse=True)
-def scene():
-    bpy.ops.wm.read_homefile(use_empty=True)
-    scene = bpy.context.scene
-    scene.render.fps, scene.render.fps_base = 30, 1.0
-    yield scene
+def scene(scene_30fps):
+    return scene_30fps
 
 
 def test_jerk_value_is_one_at_the_median_and_saturates_at_two_std():
