@@ -62,17 +62,8 @@ class FLOWMDM_OT_generate(bpy.types.Operator):
         if self.interactive:
             return self.invoke(context, None)
         from ..flowmdm_blender import generate
-        job = _job_state(context)
-        job.error = ""
-        try:
-            name = generate.generate_blocking(context.scene, _settings(context)).action_name
-        except Exception as error:  # shown to the user, never swallowed
-            _reset_job(job)
-            _report_error(self, context, error)
-            return {'CANCELLED'}
-        _reset_job(job, f"{name} written")
-        self.report({'INFO'}, job.status)
-        return {'FINISHED'}
+        _job_state(context).error = ""
+        return self._finish(context, lambda: generate.generate_blocking(context.scene, _settings(context)))
 
     def invoke(self, context, event):
         from ..flowmdm_blender import generate
@@ -133,8 +124,13 @@ class FLOWMDM_OT_generate(bpy.types.Operator):
             _reset_job(job)
             _report_error(self, context, RuntimeError(f"Scene '{self._request.scene_name}' was removed during generation."))
             return {'CANCELLED'}
+        return self._finish(context, lambda: generate.apply_result(scene, self._request, result))
+
+    def _finish(self, context, write_take):
+        """Write the take on the main thread; an error is shown to the user, never swallowed."""
+        job = _job_state(context)
         try:
-            name = generate.apply_result(scene, self._request, result).action_name
+            name = write_take().action_name
         except Exception as error:
             _reset_job(job)
             _report_error(self, context, error)
