@@ -177,3 +177,13 @@ def test_long_samples_are_cut_to_max_frames():
     batch = data.random_batch(8, torch.Generator().manual_seed(0))
     assert batch.features.shape[1] == 12
     assert (batch.lengths.sum(dim=1) == 12).all()
+
+
+def test_bands_without_samples_are_logged_as_missing_not_zero(tmp_path):
+    lines = []
+    state = train(tiny_trainable_model(), structured_dataset(), TrainConfig(steps=1, batch_size=1, save_every=10),
+                  tmp_path / "one.pt", log=lines.append, progress=False)
+    bands = state["history"][0]["bands"]
+    assert sum(b is not None for b in bands) == 1          # one sample → one timestep band
+    assert state["history"][0]["loss"] == next(b for b in bands if b is not None)
+    assert lines[0].count("–") == 3

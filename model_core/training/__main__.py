@@ -111,7 +111,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"model: {n_params / 1e6:.2f} M denoiser parameters, config {model.config.to_dict()}")
     config = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, seed=args.seed,
                          save_every=args.save_every, log_every=args.log_every, bf16=args.bf16)
-    train(model, dataset, config, args.out, resume_state=resume_state)
+    from tqdm import tqdm
+
+    train(model, dataset, config, args.out, resume_state=resume_state, log=tqdm.write)  # lines above the bar
     print(f"saved {args.out}")
     return 0
 

@@ -126,12 +126,14 @@ def train(model, dataset: MotionDataset, config: TrainConfig, out_path: str | Pa
         bar.update(1)
         bar.set_postfix(loss=f"{loss.item():.4f}")
         if step % config.log_every == 0 or step == config.steps:
-            bands = (band_sum / band_count.clamp_min(1)).tolist()
-            history.append({"step": step, "loss": sum(bands) / len(bands), "bands": bands,
+            # a band no sample fell into since the last log has no loss (None), not a loss of 0
+            bands = [float(s / c) if c else None for s, c in zip(band_sum.tolist(), band_count.tolist())]
+            seen = [b for b in bands if b is not None]
+            history.append({"step": step, "loss": sum(seen) / len(seen), "bands": bands,
                             "seconds": time.perf_counter() - started})
             log(f"step {step}: loss by timestep band " + "  ".join(
                 f"[{i * schedule.num_steps // TIMESTEP_BANDS},{(i + 1) * schedule.num_steps // TIMESTEP_BANDS}) "
-                f"{b:.4f}" for i, b in enumerate(bands)))
+                + ("–" if b is None else f"{b:.4f}") for i, b in enumerate(bands)))
             band_sum.zero_(), band_count.zero_()
         if step % config.save_every == 0 or step == config.steps:
             model.eval()
