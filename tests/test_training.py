@@ -80,6 +80,25 @@ def test_training_lowers_the_loss(tmp_path):
     assert after < 0.7 * before, (before, after)
 
 
+@pytest.mark.parametrize("root_weight", [1.0, 8.0])
+def test_root_weight_rescales_the_root_channels_of_the_loss(monkeypatch, root_weight):
+    """A unit error only in the 9 Babel root channels (or only in the other 126) costs exactly its
+    share of the weights, which sum to 135; weight 1 is the official plain mean."""
+    model = tiny_trainable_model()
+    batch = collate(structured_dataset(4).samples)
+    schedule = official_schedule(1000, 1000)
+    root = BabelCodec.root_channels
+    expected = {True: root * root_weight / (root * root_weight + 135 - root),
+                False: (135 - root) / (root * root_weight + 135 - root)}
+    for in_root, want in expected.items():
+        error = torch.zeros(135)
+        error[:root] = float(in_root)
+        error[root:] = float(not in_root)
+        monkeypatch.setattr(model, "forward_train", lambda *args, **kwargs: batch.features + error)
+        loss = training_loss(model, batch, schedule, torch.Generator().manual_seed(0), root_weight=root_weight)[0]
+        assert loss.item() == pytest.approx(want, rel=1e-6)
+
+
 def test_resumed_run_equals_uninterrupted_run(tmp_path):
     data = structured_dataset()
     straight = tiny_trainable_model()

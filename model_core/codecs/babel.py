@@ -85,6 +85,7 @@ class BabelCodec:
 
     feature_dim = FEATURE_DIM
     fps = 30
+    root_channels = 9  # height, xy velocity, global orientation: where the body goes and faces
 
     def __init__(self, mean, std):
         self.mean = _as_stats_vector(mean, "mean")

@@ -126,6 +126,7 @@ class HumanMLCodec:
 
     feature_dim = FEATURE_DIM
     fps = 20
+    root_channels = 4  # yaw velocity, xz velocity, height: where the body goes and faces
     features_from_joints = staticmethod(features_from_joints)
 
     def __init__(self, mean, std):

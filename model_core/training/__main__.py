@@ -39,6 +39,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--save-every", type=int, default=500)
     p.add_argument("--log-every", type=int, default=100)
     p.add_argument("--threads", type=int, help="torch CPU threads")
+    p.add_argument("--root-weight", type=float, default=1.0,
+                   help="loss weight of the root channels (where the body goes and faces) relative to the "
+                   "others; 1 = the official plain mean")
     p.add_argument("--bf16", action="store_true", help="bf16 autocast for the forward pass")
     p.add_argument("--device", default="cpu")
     p.add_argument("--out", type=Path, required=True, help="checkpoint written every --save-every steps")
@@ -87,6 +90,10 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
+    if args.root_weight <= 0:
+        print(f"error: --root-weight must be positive (1 = the official plain mean), got {args.root_weight}",
+              file=sys.stderr)
+        return 2
     if args.out.exists() and not args.resume:
         print(f"error: {args.out} exists; pass --resume to continue that run or choose another --out",
               file=sys.stderr)
@@ -110,7 +117,8 @@ def main(argv: list[str] | None = None) -> int:
     n_params = sum(p.numel() for p in model.parameters())
     print(f"model: {n_params / 1e6:.2f} M denoiser parameters, config {model.config.to_dict()}")
     config = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, seed=args.seed,
-                         save_every=args.save_every, log_every=args.log_every, bf16=args.bf16)
+                         save_every=args.save_every, log_every=args.log_every, bf16=args.bf16,
+                         root_weight=args.root_weight)
     from tqdm import tqdm
 
     train(model, dataset, config, args.out, resume_state=resume_state, log=tqdm.write)  # lines above the bar

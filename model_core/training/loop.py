@@ -32,6 +32,7 @@ class TrainConfig:
     save_every: int = 500
     grad_clip: float | None = 1.0
     bf16: bool = False          # autocast the forward in bf16 (CPUs with AMX, recent GPUs)
+    root_weight: float = 1.0    # weight of the codec's root channels in the x0 loss; 1 = the official plain mean
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -52,7 +53,19 @@ def batch_text_features(model, batch: Batch) -> torch.Tensor:
     return out * (batch.lengths > 0)[..., None].to(out)                             # absent segments: 0
 
 
-def training_loss(model, batch: Batch, schedule, generator: torch.Generator, bf16: bool = False):
+def channel_weights(model, root_weight: float) -> torch.Tensor:
+    """[D] loss weights summing to D: the codec's root channels get `root_weight` times the others.
+
+    Direction words ("side step left" / "right", "turn left" / "right") change only the root channels
+    (2-9 of 135), so under a plain mean they barely move the loss; a root weight above 1 makes them count.
+    """
+    weights = torch.ones(model.config.feature_dim)
+    weights[: model.codec.root_channels] = root_weight
+    return weights * (weights.numel() / weights.sum())
+
+
+def training_loss(model, batch: Batch, schedule, generator: torch.Generator, bf16: bool = False,
+                  root_weight: float = 1.0):
     """(mean loss, per-sample loss [B], timesteps [B]) for one batch."""
     cfg = model.config
     device = batch.features.device
@@ -65,7 +78,10 @@ def training_loss(model, batch: Batch, schedule, generator: torch.Generator, bf1
     text = batch_text_features(model, batch)
     with torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=bf16):
         x0_hat = model.forward_train(x_t, t.to(device), text, batch.lengths, relative.to(device), drop.to(device))
-    error = ((x0_hat.float() - batch.features) ** 2).mean(dim=-1) * batch.valid      # [B, T]
+    squared = (x0_hat.float() - batch.features) ** 2                                  # [B, T, D]
+    if root_weight != 1.0:
+        squared = squared * channel_weights(model, root_weight).to(device)
+    error = squared.mean(dim=-1) * batch.valid                                         # [B, T]
     per_sample = error.sum(dim=1) / batch.valid.sum(dim=1).clamp_min(1)
     return per_sample.mean(), per_sample.detach(), t
 
@@ -113,7 +129,8 @@ def train(model, dataset: MotionDataset, config: TrainConfig, out_path: str | Pa
     while step < config.steps:
         torch.manual_seed(config.seed * 1_000_003 + step)   # dropout draws depend on the step only: resumable
         batch = dataset.random_batch(config.batch_size, generator).to(device)
-        loss, per_sample, t = training_loss(model, batch, schedule, generator, config.bf16)
+        loss, per_sample, t = training_loss(model, batch, schedule, generator, config.bf16,
+                                               config.root_weight)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         if config.grad_clip:
