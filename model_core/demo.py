@@ -19,10 +19,18 @@ CORPUS_SEQUENCES = 3000
 TRAIN_SEED = 0
 
 
+# Inference guidance of the corpus model. Babel's 1.5 left walking and jumping faint; on tuning compositions
+# (seed 1234, never the evaluation's) at 7,000 steps, 2.0 / 2.5 / 4.0 scored 72.6 / 74.2 / 71.0 % accuracy.
+DEMO_GUIDANCE = 2.5
+
+
 def demo_config(dataset: str = "procedural") -> FlowMDMConfig:
     """Same architecture as the official model at a size a 2-core CPU trains in about an hour."""
-    return FlowMDMConfig(dataset=dataset, latent_dim=128, layers=4, num_heads=4, dim_head=32,
-                         ff_size=256, rpe_horizon=60, dropout=0.1)
+    config = FlowMDMConfig(dataset=dataset, latent_dim=128, layers=4, num_heads=4, dim_head=32,
+                           ff_size=256, rpe_horizon=60, dropout=0.1)
+    if dataset == "procedural":
+        config.guidance = DEMO_GUIDANCE
+    return config
 
 
 def demo_text_config() -> LearnedTextConfig:

@@ -5,7 +5,7 @@ import torch
 
 from model_core.checkpoint import load_checkpoint
 from model_core.composition import compose
-from model_core.demo import DEMO_CHECKPOINT
+from model_core.demo import DEMO_CHECKPOINT, demo_config
 from model_core.text.learned import LearnedTextEncoder
 
 FEET = [7, 8, 10, 11]
@@ -35,6 +35,7 @@ def test_demo_checkpoint_is_small_and_self_contained(demo):
     assert demo.kind == "own"
     assert isinstance(demo.model.text_encoder, LearnedTextEncoder)   # no CLIP file needed
     assert demo.model.config.dataset == "procedural" and demo.model.config.fps == 30
+    assert demo.model.config == demo_config()   # `--preset demo` reproduces the bundled configuration
 
 
 def test_walking_segment_travels(motion):
