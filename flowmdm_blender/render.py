@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 import os
 import warnings
+from contextlib import contextmanager
 from pathlib import Path
 
 import bpy
@@ -141,6 +142,18 @@ def _set_file_format(scene: bpy.types.Scene, file_format: str) -> None:
     settings.file_format = file_format
 
 
+@contextmanager
+def _without_file_path_stamp(scene: bpy.types.Scene):
+    """Blender writes the .blend's absolute path into each image's metadata ("File"); a preview that
+    travels (a README picture, a review) should not carry the machine's folders. Restored afterwards."""
+    kept = scene.render.use_stamp_filename
+    scene.render.use_stamp_filename = False
+    try:
+        yield
+    finally:
+        scene.render.use_stamp_filename = kept
+
+
 def render_preview(scene: bpy.types.Scene, filepath, engine: str = "WORKBENCH", resolution=(640, 360),
                    frame: int | None = None) -> Path:
     """Render one frame (default: the middle of the scene range) to a PNG at ``filepath``."""
@@ -151,7 +164,8 @@ def render_preview(scene: bpy.types.Scene, filepath, engine: str = "WORKBENCH", 
     _set_file_format(scene, "PNG")
     scene.render.filepath = str(path)
     scene.render.use_file_extension = False
-    bpy.ops.render.render(write_still=True, scene=scene.name)
+    with _without_file_path_stamp(scene):
+        bpy.ops.render.render(write_still=True, scene=scene.name)
     return path
 
 
@@ -186,5 +200,6 @@ def render_animation(scene: bpy.types.Scene, filepath_mp4, engine: str = "WORKBE
         _set_file_format(scene, "PNG")
         scene.render.filepath = str(output) + os.sep + "####"
         scene.render.use_file_extension = True
-    bpy.ops.render.render(animation=True, scene=scene.name)
+    with _without_file_path_stamp(scene):
+        bpy.ops.render.render(animation=True, scene=scene.name)
     return output

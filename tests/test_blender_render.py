@@ -51,6 +51,28 @@ def test_workbench_preview_is_not_blank_and_shows_the_trajectory_hues(scene, tmp
     assert scene.camera is not None and scene.camera.name == render.CAMERA_NAME
 
 
+def _png_text_chunks(path) -> dict[str, str]:
+    data, chunks, at = path.read_bytes(), {}, 8
+    while at < len(data):
+        size, kind = int.from_bytes(data[at:at + 4], "big"), data[at + 4:at + 8]
+        if kind == b"tEXt":
+            key, _, value = data[at + 8:at + 8 + size].partition(b"\0")
+            chunks[key.decode()] = value.decode()
+        at += 12 + size
+    return chunks
+
+
+def test_preview_metadata_leaves_out_the_blend_files_path(scene, tmp_path):
+    apply.apply_motion(scene, synthetic_motion(frames=30), seed=0)
+    blend = tmp_path / "shot.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+    assert scene.render.use_stamp_filename  # Blender's default: it would write the path
+    chunks = _png_text_chunks(render.render_preview(scene, tmp_path / "preview.png", resolution=(64, 36)))
+    assert "Frame" in chunks  # the other metadata is still written
+    assert not any(str(tmp_path) in value for value in chunks.values()), chunks
+    assert bpy.context.scene.render.use_stamp_filename  # the user's setting is restored
+
+
 def test_a_users_camera_is_kept(scene, tmp_path):
     apply.apply_motion(scene, synthetic_motion(frames=30), seed=0)
     camera = bpy.data.objects.new("Mine", bpy.data.cameras.new("Mine"))
