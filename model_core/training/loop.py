@@ -78,10 +78,8 @@ def training_loss(model, batch: Batch, schedule, generator: torch.Generator, bf1
     text = batch_text_features(model, batch)
     with torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=bf16):
         x0_hat = model.forward_train(x_t, t.to(device), text, batch.lengths, relative.to(device), drop.to(device))
-    squared = (x0_hat.float() - batch.features) ** 2                                  # [B, T, D]
-    if root_weight != 1.0:
-        squared = squared * channel_weights(model, root_weight).to(device)
-    error = squared.mean(dim=-1) * batch.valid                                         # [B, T]
+    weights = channel_weights(model, root_weight).to(device)                          # [D], all 1.0 at weight 1
+    error = ((x0_hat.float() - batch.features) ** 2 * weights).mean(dim=-1) * batch.valid  # [B, T]
     per_sample = error.sum(dim=1) / batch.valid.sum(dim=1).clamp_min(1)
     return per_sample.mean(), per_sample.detach(), t
 
