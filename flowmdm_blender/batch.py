@@ -26,6 +26,8 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
+from .engine import submodule
+
 EXTENSION_MODULE = "bl_ext.user_default.flowmdm"
 REPO_ROOT = Path(__file__).resolve().parents[1]
 DEMO_TIMELINE = REPO_ROOT / "model_core" / "data" / "scenarios" / "demo_timeline.json"
@@ -54,14 +56,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--out", type=Path, required=True, help=".blend file, or a folder when TIMELINE is a folder")
     parser.add_argument("--render", type=Path, help="preview PNG (a folder in folder mode)")
     parser.add_argument("--render-anim", type=Path, help="animation MP4 (a folder in folder mode)")
-    parser.add_argument("--checkpoint", type=Path, help="model checkpoint (default: the bundled demo model)")
-    parser.add_argument("--clip", type=Path, help="CLIP ViT-B/32 weights (official checkpoints)")
     parser.add_argument("--smpl", type=Path, help="SMPL/SMPL-H model file: exact rest joints and a body mesh")
-    parser.add_argument("--steps", type=int, default=50, help="denoising steps (default 50)")
-    parser.add_argument("--guidance", type=float, help="classifier-free guidance (default: the model's)")
-    parser.add_argument("--bpe-fraction", type=float, help="share of absolute steps (default: the model's)")
-    parser.add_argument("--seed", type=int, default=42)
-    parser.add_argument("--device", default="auto", help="auto, cpu, cuda, cuda:N or mps")
+    submodule("cli_options").add_sampling_arguments(parser, seed=42, device="auto")
     parser.add_argument("--fps", type=float, help="scene frame rate (default: the model's)")
     parser.add_argument("--shard", help="i/n: process only the i-th of n slices of a folder (1 ≤ i ≤ n)")
     parser.add_argument("--overwrite", action="store_true", help="replace existing outputs")

@@ -9,6 +9,7 @@ import sys
 import warnings
 from pathlib import Path
 
+from .cli_options import add_sampling_arguments
 from .demo import DEMO_CHECKPOINT
 from .timeline import load_timeline
 
@@ -31,13 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
                                               "lengths in the model's frames (30 fps Babel, 20 fps HumanML3D).")
     compose.add_argument("timeline", type=Path, help="timeline JSON file")
     compose.add_argument("--out", type=Path, required=True, help="output .npz")
-    compose.add_argument("--checkpoint", type=Path, help="model*.pt (default: the bundled demo model)")
-    compose.add_argument("--clip", type=Path, help="CLIP ViT-B/32 weights file (official checkpoints)")
-    compose.add_argument("--steps", type=int, default=50, help="denoising steps (1000 = official; default 50)")
-    compose.add_argument("--guidance", type=float, help="classifier-free guidance scale (model default)")
-    compose.add_argument("--bpe-fraction", type=float, help="fraction of the chain in absolute mode")
-    compose.add_argument("--seed", type=int, default=0)
-    compose.add_argument("--device", default="cpu", help="auto, cpu, cuda, cuda:N or mps")
+    add_sampling_arguments(compose, seed=0, device="cpu")
     compose.add_argument("--precision", default="auto", choices=("auto", "fp32", "bf16", "fp16"))
     compose.add_argument("--sampler", default="ddpm", choices=("ddpm", "ddim"))
     compose.add_argument("--traceback", action="store_true", help="show the full stack on errors")
