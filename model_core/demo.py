@@ -26,11 +26,8 @@ DEMO_GUIDANCE = 2.5
 
 def demo_config(dataset: str = "procedural") -> FlowMDMConfig:
     """Same architecture as the official model at a size a 2-core CPU trains in about an hour."""
-    config = FlowMDMConfig(dataset=dataset, latent_dim=128, layers=4, num_heads=4, dim_head=32,
-                           ff_size=256, rpe_horizon=60, dropout=0.1)
-    if dataset == "procedural":
-        config.guidance = DEMO_GUIDANCE
-    return config
+    return FlowMDMConfig(dataset=dataset, latent_dim=128, layers=4, num_heads=4, dim_head=32, ff_size=256,
+                         rpe_horizon=60, dropout=0.1, guidance=DEMO_GUIDANCE if dataset == "procedural" else None)
 
 
 def demo_text_config() -> LearnedTextConfig:

@@ -99,6 +99,12 @@ def test_root_weight_rescales_the_root_channels_of_the_loss(monkeypatch, root_we
         assert loss.item() == pytest.approx(want, rel=1e-6)
 
 
+@pytest.mark.parametrize("root_weight", [0.0, -2.0])
+def test_a_root_weight_that_is_not_positive_is_refused(root_weight):
+    with pytest.raises(ValueError, match="root weight must be positive"):
+        TrainConfig(root_weight=root_weight)
+
+
 def test_resumed_run_equals_uninterrupted_run(tmp_path):
     data = structured_dataset()
     straight = tiny_trainable_model()

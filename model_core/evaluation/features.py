@@ -11,24 +11,12 @@ from __future__ import annotations
 from collections import Counter
 
 import numpy as np
-import torch
 
-from ..skeleton import default_skeleton, forward_kinematics
-
-PELVIS, HEAD = 0, 15
+PELVIS = 0
 HIPS, SHOULDERS = (1, 2), (16, 17)
 # Limb joints whose movement tells the actions apart (left/right: wrists, elbows, knees, ankles, feet).
 LIMB_JOINTS = {"head": 15, "l_wrist": 20, "r_wrist": 21, "l_elbow": 18, "r_elbow": 19, "l_knee": 4,
                "r_knee": 5, "l_ankle": 7, "r_ankle": 8, "l_foot": 10, "r_foot": 11}
-
-
-def joints_from_pose(rotmats, translation) -> np.ndarray:
-    """Joint positions [T, 22, 3] (Z-up metres) of SMPL local rotations [T, 22, 3, 3] + root translation [T, 3]."""
-    rotmats = torch.as_tensor(np.asarray(rotmats) if not torch.is_tensor(rotmats) else rotmats).float()
-    translation = torch.as_tensor(np.asarray(translation) if not torch.is_tensor(translation) else translation).float()
-    with torch.no_grad():
-        joints = forward_kinematics(default_skeleton(), rotmats, translation)[..., :22, :]
-    return joints.numpy().astype(np.float64)
 
 
 def heading(joints: np.ndarray) -> np.ndarray:

@@ -14,12 +14,10 @@ from typing import Callable
 import numpy as np
 
 from ..composition import compose
-from ..corpus.quality import FOOT_JOINTS, foot_skating
+from ..corpus.quality import FOOT_JOINTS, foot_contact, foot_skating
 from .reference import RealReference, segment_features
 from .scenarios import Composition
 from .transitions import smoothness, transition_windows
-
-CONTACT_HEIGHT = 0.05  # m, foot_skating's default contact threshold
 
 
 @dataclass
@@ -47,8 +45,7 @@ def variants(model) -> list[tuple[str, float]]:
 
 
 def contact_fraction(joints: np.ndarray) -> float:
-    low = np.asarray(joints)[:, FOOT_JOINTS, 2] < CONTACT_HEIGHT
-    return float((low[1:] & low[:-1]).mean())
+    return float(foot_contact(np.asarray(joints)[:, FOOT_JOINTS, 2]).mean())
 
 
 def evaluate_variant(model, compositions: list[Composition], reference: RealReference, steps: int,

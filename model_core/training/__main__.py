@@ -90,9 +90,12 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
-    if args.root_weight <= 0:
-        print(f"error: --root-weight must be positive (1 = the official plain mean), got {args.root_weight}",
-              file=sys.stderr)
+    try:
+        config = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, seed=args.seed,
+                             save_every=args.save_every, log_every=args.log_every, bf16=args.bf16,
+                             root_weight=args.root_weight)
+    except ValueError as error:
+        print(f"error: --{error}", file=sys.stderr)
         return 2
     if args.out.exists() and not args.resume:
         print(f"error: {args.out} exists; pass --resume to continue that run or choose another --out",
@@ -116,12 +119,7 @@ def main(argv: list[str] | None = None) -> int:
         model.text_encoder.to(args.device)
     n_params = sum(p.numel() for p in model.parameters())
     print(f"model: {n_params / 1e6:.2f} M denoiser parameters, config {model.config.to_dict()}")
-    config = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, seed=args.seed,
-                         save_every=args.save_every, log_every=args.log_every, bf16=args.bf16,
-                         root_weight=args.root_weight)
-    from tqdm import tqdm
-
-    train(model, dataset, config, args.out, resume_state=resume_state, log=tqdm.write)  # lines above the bar
+    train(model, dataset, config, args.out, resume_state=resume_state)
     print(f"saved {args.out}")
     return 0
 

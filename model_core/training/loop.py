@@ -34,6 +34,10 @@ class TrainConfig:
     bf16: bool = False          # autocast the forward in bf16 (CPUs with AMX, recent GPUs)
     root_weight: float = 1.0    # weight of the codec's root channels in the x0 loss; 1 = the official plain mean
 
+    def __post_init__(self):
+        if not self.root_weight > 0:  # 0 ignores, a negative weight rewards root error
+            raise ValueError(f"root weight must be positive (1 = the official plain mean), got {self.root_weight}")
+
     def to_dict(self) -> dict:
         return asdict(self)
 
@@ -92,7 +96,7 @@ def trainable_parameters(model) -> list[torch.nn.Parameter]:
 
 
 def train(model, dataset: MotionDataset, config: TrainConfig, out_path: str | Path,
-          resume_state: dict | None = None, log: Callable[[str], None] = print, progress: bool = True) -> dict:
+          resume_state: dict | None = None, log: Callable[[str], None] | None = None, progress: bool = True) -> dict:
     """Train in place; saves `out_path` every `save_every` steps and at the end. Returns the final train state.
 
     `resume_state` is the `train_state` stored in a checkpoint by this function: optimizer, step and RNG
@@ -124,6 +128,7 @@ def train(model, dataset: MotionDataset, config: TrainConfig, out_path: str | Pa
     band_sum, band_count = torch.zeros(TIMESTEP_BANDS), torch.zeros(TIMESTEP_BANDS)
     started = time.perf_counter()
     bar = tqdm(total=config.steps, initial=step, disable=not progress, desc="train", unit="step")
+    log = log or bar.write  # log lines print above the progress bar, not through it
     while step < config.steps:
         torch.manual_seed(config.seed * 1_000_003 + step)   # dropout draws depend on the step only: resumable
         batch = dataset.random_batch(config.batch_size, generator).to(device)
