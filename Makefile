@@ -1,6 +1,6 @@
 # The project's two commands (see README.md): `make demo` and `make test`. Each sets up what it needs.
-PYTHON      := .venv/bin/python
-PYTHON_42   := .venv-bpy42/bin/python
+VENV_PY     := .venv/bin/python
+VENV_PY_42  := .venv-bpy42/bin/python
 PYTEST_ARGS ?= -q
 
 .PHONY: setup setup-bpy42 test test-main test-blender-42 demo bench
@@ -15,14 +15,14 @@ setup-bpy42:
 test: test-main test-blender-42
 
 test-main: setup
-	$(PYTHON) -m pytest $(PYTEST_ARGS)
+	$(VENV_PY) -m pytest $(PYTEST_ARGS)
 
 test-blender-42: setup-bpy42
-	$(PYTHON_42) -m pytest $(PYTEST_ARGS) -m blender
+	$(VENV_PY_42) -m pytest $(PYTEST_ARGS) -m blender
 
 # Compose the demo timeline with the bundled model into a .blend and a preview render.
 demo: setup
-	$(PYTHON) -m flowmdm_blender.batch model_core/data/scenarios/demo_timeline.json --out out/demo.blend --render out/demo.png
+	$(VENV_PY) -m flowmdm_blender.batch model_core/data/scenarios/demo_timeline.json --out out/demo.blend --render out/demo.png
 
 bench: setup
-	$(PYTHON) -m model_core.bench
+	$(VENV_PY) -m model_core.bench
