@@ -48,7 +48,7 @@ def _model_frames(segments, timeline_fps, model_fps):
 
 
 def run_compose(args: argparse.Namespace) -> None:
-    timeline = load_timeline(args.timeline)  # a bad file fails before the model loads
+    timeline = load_timeline(args.timeline)  # a bad file fails before torch loads
 
     from tqdm import tqdm
 

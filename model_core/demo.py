@@ -8,8 +8,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from typing import TYPE_CHECKING
+
 from .config import FlowMDMConfig
-from .text.learned import LearnedTextConfig
+
+if TYPE_CHECKING:  # the text encoder module imports torch; DEMO_CHECKPOINT users (CLI, UI) must not
+    from .text.learned import LearnedTextConfig
 
 DEMO_CHECKPOINT = Path(__file__).resolve().parent / "data" / "demo_model.pt"
 
@@ -31,4 +35,6 @@ def demo_config(dataset: str = "procedural") -> FlowMDMConfig:
 
 
 def demo_text_config() -> LearnedTextConfig:
+    from .text.learned import LearnedTextConfig
+
     return LearnedTextConfig(buckets=4096, dim=128, layers=2, heads=4, ff_size=256)

@@ -176,12 +176,14 @@ def test_package_exports_the_public_api():
     assert model_core.compose is compose and model_core.Motion is Motion and model_core.Cancelled is Cancelled
 
 
-def test_importing_the_package_does_not_import_torch():
-    """The extension registers (and offers to install torch) before torch exists."""
+@pytest.mark.parametrize("module", ["model_core", "model_core.cli", "model_core.demo"])
+def test_importing_the_package_does_not_import_torch(module):
+    """The extension registers (and offers to install torch) before torch exists; the CLI rejects a bad
+    timeline and the UI finds the bundled checkpoint without loading torch."""
     import subprocess
     import sys
 
-    code = "import sys, model_core; print('torch' in sys.modules)"
+    code = f"import sys, {module}; print('torch' in sys.modules)"
     repo = Path(__file__).resolve().parents[1]
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=repo)
     assert out.stdout.strip() == "False"
