@@ -16,6 +16,7 @@ from . import keyframes, takes, trajectories
 from .armature import (ARMATURE_NAME, RX90, add_proxy_body, add_smpl_mesh_from_file, build_smpl_armature,
                        find_armature, skeleton_of)
 from .engine import submodule
+from .properties import scene_fps
 from .takes import TakeInfo
 
 
@@ -30,12 +31,12 @@ def show_attribute_colors(screens=None) -> None:
 
 def apply_motion(scene: bpy.types.Scene, motion, *, seed: int | None, skeleton=None,
                  frame_start: int | None = None, show_trajectories: bool = True,
-                 smpl_model_path=None, body: bool = True) -> TakeInfo:
+                 smpl_model_path=None) -> TakeInfo:
     """Write ``motion`` as a new take on the scene's FlowMDM armature (built on first use).
 
     ``skeleton`` (a model_core Skeleton) shapes a new armature; an existing one keeps its own rest
     joints. A new armature gets a body: the skinned SMPL mesh from ``smpl_model_path`` (the user's
-    SMPL file), else a limb-prism proxy (``body=False``: none).
+    SMPL file), else a limb-prism proxy.
     The scene's frame range is set to cover the motion, resampled to the scene's fps.
     """
     if threading.current_thread() is not threading.main_thread():
@@ -48,12 +49,12 @@ def apply_motion(scene: bpy.types.Scene, motion, *, seed: int | None, skeleton=N
         ob = build_smpl_armature(scene, skeleton, name=ARMATURE_NAME)
         if smpl_model_path:
             add_smpl_mesh_from_file(ob, smpl_model_path)
-        elif body:
+        else:
             add_proxy_body(ob)
     skeleton = skeleton_of(ob)
 
     start = scene.frame_start if frame_start is None else int(frame_start)
-    fps = keyframes.scene_fps(scene)
+    fps = scene_fps(scene)
     sampled = keyframes.sample_motion(motion, skeleton, fps, start)
 
     action, number = takes.new_take(ob, seed)

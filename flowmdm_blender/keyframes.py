@@ -23,10 +23,6 @@ JERK_PROPERTY = "flowmdm_jerk"
 MARKERS_PROPERTY = "flowmdm_markers"  # scene property: the markers this extension made (JSON)
 
 
-def scene_fps(scene: bpy.types.Scene) -> float:
-    return scene.render.fps / scene.render.fps_base
-
-
 @dataclass
 class SampledMotion:
     """A motion at scene frames, in model_core semantics (Z-up world, SMPL local rotations)."""
