@@ -34,13 +34,13 @@ def get_model(checkpoint: str, clip_path: str | None, device: str):
         return _cache[key]
 
 
-def loaded_model(checkpoint: str | None = None):
-    """The cached model (if `checkpoint` is given: only if it was loaded from that file).
+def loaded_model(checkpoint: str):
+    """The cached model if it was loaded from `checkpoint`, else None.
 
     No lock: panels call this on every redraw and must not wait for a load on the worker thread.
     """
     for (path, _, _), model in list(_cache.items()):
-        if checkpoint is None or path == os.path.realpath(checkpoint):
+        if path == os.path.realpath(checkpoint):
             return model
     return None
 
