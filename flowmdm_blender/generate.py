@@ -133,13 +133,8 @@ def cancelled_error() -> type[BaseException]:
     return submodule("composition").Cancelled
 
 
-def generate_blocking(scene, settings, on_progress: Callable[[jobs.Progress], None] | None = None):
-    """Snapshot, compose and apply on this thread (background mode, tests, batch); returns TakeInfo.
-
-    `settings` is a Settings, or anything shaped like the add-on preferences (None: the defaults).
-    """
-    if not isinstance(settings, Settings):
-        settings = settings_from_preferences(settings)
+def generate_blocking(scene, settings: Settings, on_progress: Callable[[jobs.Progress], None] | None = None):
+    """Snapshot, compose and apply on this thread (background mode, tests, batch); returns TakeInfo."""
     request = snapshot_request(scene, settings)
     result = jobs.run_blocking(lambda progress, cancel: run_request(request, progress, cancel), on_progress)
     return apply_result(scene, request, result)

@@ -339,10 +339,10 @@ def test_a_file_load_stops_workers_and_clears_a_stale_running_state(flowmdm_scen
     assert bpy.ops.flowmdm.generate.poll()
 
 
-def test_generate_blocking_takes_the_preferences_themselves(flowmdm_scene, prefs):
+def test_generate_blocking_with_the_preferences_settings(flowmdm_scene, prefs):
     generate = importlib.import_module("bl_ext.user_default.flowmdm.flowmdm_blender.generate")
     set_strips(flowmdm_scene, [("walk forward", 5, 40)])
     seen = []
-    info = generate.generate_blocking(flowmdm_scene, prefs, seen.append)
+    info = generate.generate_blocking(flowmdm_scene, generate.settings_from_preferences(prefs), seen.append)
     assert info.action_name == "FlowMDM take 1 · seed 42" and (info.frame_start, info.frame_end) == (5, 44)
     assert [(p.step, p.total) for p in seen] == [(1, 3), (2, 3), (3, 3)]
