@@ -133,15 +133,11 @@ def chain_schedule(steps: int, sampler: str, num_timesteps: int) -> diffusion.Sc
     return diffusion.official_schedule(steps, num_timesteps)
 
 
-@torch.no_grad()
 def _encode_texts(model, texts: list[str], device: torch.device) -> torch.Tensor:
-    """[1, S, clip_dim]; each distinct text is encoded once."""
+    """[1, S, clip_dim]; the encoders' `encode` runs without gradients and encodes each distinct text once."""
     if model.text_encoder is None:
         raise ValueError("the model has no text encoder attached; load it with load_model(path)")
-    unique = list(dict.fromkeys(texts))
-    encoded = model.text_encoder.encode(unique)
-    rows = [unique.index(text) for text in texts]
-    return encoded[rows].to(device=device, dtype=torch.float32)[None]
+    return model.text_encoder.encode(texts).to(device=device, dtype=torch.float32)[None]
 
 
 def _decode(model, features: torch.Tensor, skeleton: Skeleton | None):
