@@ -140,6 +140,11 @@ def segment_layout(lengths: torch.Tensor, T: int) -> tuple[torch.Tensor, torch.T
     return segment, position, valid
 
 
+def _is_integer(tensor: torch.Tensor) -> bool:
+    """Timesteps and lengths index tables and count frames: integers only (not float, complex or bool)."""
+    return not (tensor.dtype.is_floating_point or tensor.dtype.is_complex or tensor.dtype == torch.bool)
+
+
 class FlowMDM(nn.Module):
     """The denoiser. `predict_x0` is the public inference contract; `forward_train` serves the training loop."""
 
@@ -223,7 +228,7 @@ class FlowMDM(nn.Module):
         if T > cfg.max_total_frames:
             raise ValueError(f"{T} frames exceed the supported maximum of {cfg.max_total_frames} frames; "
                              f"split the timeline into shorter compositions")
-        if t.shape != (B,) or t.dtype.is_floating_point or t.dtype.is_complex or t.dtype == torch.bool:
+        if t.shape != (B,) or not _is_integer(t):
             raise ValueError(f"t must be an integer tensor of shape [B]={B}, got {t.dtype} {tuple(t.shape)}")
         if bool(((t < 0) | (t >= TIMESTEP_TABLE_ROWS)).any()):
             raise ValueError(f"t must lie in [0, {TIMESTEP_TABLE_ROWS - 1}], got {t.tolist()}")
@@ -233,7 +238,7 @@ class FlowMDM(nn.Module):
         if lengths.shape != text_features.shape[:2]:
             raise ValueError(f"lengths must be [B, S]={tuple(text_features.shape[:2])} (one per text feature), "
                              f"got {tuple(lengths.shape)}")
-        if lengths.dtype.is_floating_point:
+        if not _is_integer(lengths):
             raise ValueError(f"lengths must be an integer tensor, got {lengths.dtype}")
         totals = lengths.sum(dim=1)
         if require_full:

@@ -219,6 +219,7 @@ def test_attachments_stay_out_of_the_state_dict():
     (lambda a: a.update(lengths=torch.tensor([[10, 9]])), "sum to T=20"),
     (lambda a: a.update(lengths=torch.tensor([[20, 0]])), "at least 1 frame"),
     (lambda a: a.update(lengths=torch.tensor([[10.0, 10.0]])), "integer"),
+    (lambda a: a.update(lengths=torch.tensor([[True, True]])), "lengths must be an integer tensor"),
     (lambda a: a.update(text=torch.randn(1, 2, 256)), r"text_features must be \[B=1, S, 512\]"),
     (lambda a: a.update(text=torch.randn(1, 3, 512)), r"lengths must be \[B, S\]=\(1, 3\)"),
     (lambda a: a.update(t=torch.tensor([0.5])), "t must be an integer tensor"),
