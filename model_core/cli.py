@@ -11,6 +11,7 @@ from pathlib import Path
 
 from .cli_options import add_sampling_arguments
 from .demo import DEMO_CHECKPOINT
+from .safe_output import atomic_output, check_output
 from .timeline import load_timeline
 
 
@@ -31,7 +32,8 @@ def build_parser() -> argparse.ArgumentParser:
                                   description='TIMELINE.json holds {"text": [...], "lengths": [...]}, '
                                               "lengths in the model's frames (30 fps Babel, 20 fps HumanML3D).")
     compose.add_argument("timeline", type=Path, help="timeline JSON file")
-    compose.add_argument("--out", type=Path, required=True, help="output .npz")
+    compose.add_argument("--out", type=Path, required=True, help="output .npz (never replaced without --overwrite)")
+    compose.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
     add_sampling_arguments(compose, seed=0, device="cpu")
     compose.add_argument("--precision", default="auto", choices=("auto", "fp32", "bf16", "fp16"))
     compose.add_argument("--sampler", default="ddpm", choices=("ddpm", "ddim"))
@@ -47,7 +49,25 @@ def _model_frames(segments, timeline_fps, model_fps):
     return [(text, max(1, round(frames * model_fps / timeline_fps))) for text, frames in segments]
 
 
+def _inputs(args: argparse.Namespace) -> list[Path]:
+    """Every file the command reads (timeline, checkpoint, CLIP, ...): --out may be none of them."""
+    return [value for name, value in vars(args).items() if name != "out" and isinstance(value, Path)]
+
+
+def _checked_out(args: argparse.Namespace) -> Path:
+    checkpoint = args.checkpoint if args.checkpoint is not None else DEMO_CHECKPOINT
+    return check_output(args.out, [*_inputs(args), checkpoint, checkpoint.parent / "args.json"], args.overwrite)
+
+
+def _save(motion, args: argparse.Namespace) -> None:
+    """Temporary file beside --out, renamed into place (no-clobber unless --overwrite)."""
+    _checked_out(args)
+    with atomic_output(args.out, overwrite=args.overwrite) as temporary:
+        motion.save_npz(temporary)
+
+
 def run_compose(args: argparse.Namespace) -> None:
+    _checked_out(args)  # before any work: an existing file, a link or an input is refused at once
     timeline = load_timeline(args.timeline)  # a bad file fails before torch loads
 
     from tqdm import tqdm
@@ -59,13 +79,12 @@ def run_compose(args: argparse.Namespace) -> None:
     checkpoint = args.checkpoint if args.checkpoint is not None else default_checkpoint()
     model = load_model(checkpoint, clip_path=args.clip, device=str(device))
     segments = _model_frames(timeline.segments, timeline.fps, model.config.fps)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
     with tqdm(total=args.steps, desc="denoising", unit="step", file=sys.stderr, dynamic_ncols=True) as bar:
         motion = compose(model, segments, steps=args.steps, guidance=args.guidance,
                          bpe_fraction=args.bpe_fraction, seed=args.seed, device=device,
                          precision=args.precision, sampler=args.sampler,
                          progress=lambda step, total: bar.update(step - bar.n))
-    motion.save_npz(args.out)
+    _save(motion, args)
     frames = len(motion.joints)
     print(f"wrote {args.out}: {frames} frames ({frames / motion.fps:.1f} s at {motion.fps:g} fps), "
           f"{len(motion.texts)} segments")

@@ -99,3 +99,92 @@ def test_bad_timeline_and_missing_demo_model(tmp_path, capsys, monkeypatch):
     assert cli.main(["compose", str(_timeline(tmp_path)), "--out", str(tmp_path / "m.npz")]) == 2
     err = capsys.readouterr().err
     assert "bundled demo model is missing" in err and "--checkpoint PATH" in err
+
+
+# ---- output safety ----------------------------------------------------------------------------------------
+def _compose(timeline, out, checkpoint, *extra):
+    return cli.main(["compose", str(timeline), "--out", str(out), "--checkpoint", str(checkpoint),
+                     "--steps", "1", *map(str, extra)])
+
+
+def test_existing_out_is_refused_without_overwrite_and_replaced_with_it(tmp_path, checkpoint, capsys):
+    out = tmp_path / "motion.npz"
+    out.write_bytes(b"the user's file")
+    assert _compose(_timeline(tmp_path), out, checkpoint) == 2
+    err = capsys.readouterr().err
+    assert f"{out} exists; pass --overwrite to replace it" in err and len(err.strip().splitlines()) == 1
+    assert out.read_bytes() == b"the user's file"
+    assert _compose(_timeline(tmp_path), out, checkpoint, "--overwrite") == 0
+    with np.load(out) as data:
+        assert data["joints"].shape == (72, 22, 3)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["motion.npz", "timeline.json"]  # no temporary left
+
+
+def test_out_never_writes_through_a_symlink(tmp_path, checkpoint, capsys):
+    target = tmp_path / "elsewhere.npz"
+    target.write_bytes(b"precious")
+    link = tmp_path / "link.npz"
+    link.symlink_to(target)
+    dangling = tmp_path / "dangling.npz"
+    dangling.symlink_to(tmp_path / "nothing-here.npz")
+    for path in (link, dangling):
+        assert _compose(_timeline(tmp_path), path, checkpoint, "--overwrite") == 2
+        assert "is a symbolic link" in capsys.readouterr().err
+    assert target.read_bytes() == b"precious" and not (tmp_path / "nothing-here.npz").exists()
+    assert link.is_symlink() and dangling.is_symlink()
+
+
+def test_out_may_not_be_the_timeline_or_the_checkpoint(tmp_path, checkpoint, capsys):
+    timeline = _timeline(tmp_path)
+    kept = timeline.read_bytes()
+    assert _compose(timeline, timeline, checkpoint, "--overwrite") == 2
+    assert "is also an input of this command" in capsys.readouterr().err
+    assert timeline.read_bytes() == kept
+    copy = tmp_path / "model.pt"
+    copy.write_bytes(checkpoint.read_bytes())
+    assert _compose(timeline, copy, copy, "--overwrite") == 2
+    assert "is also an input of this command" in capsys.readouterr().err
+    assert copy.read_bytes() == checkpoint.read_bytes()
+    # the same file reached through another spelling of the path
+    assert _compose(timeline, tmp_path / "." / "timeline.json", checkpoint, "--overwrite") == 2
+    assert timeline.read_bytes() == kept
+
+
+def test_a_failed_write_leaves_the_old_file_and_no_temporary(tmp_path, checkpoint, monkeypatch):
+    from model_core.composition import Motion
+
+    out = tmp_path / "motion.npz"
+    out.write_bytes(b"old result")
+
+    def half_written(self, path):
+        Path(path).write_bytes(b"half")
+        raise OSError("disk full")
+    monkeypatch.setattr(Motion, "save_npz", half_written)
+    assert _compose(_timeline(tmp_path), out, checkpoint, "--overwrite") == 2
+    assert out.read_bytes() == b"old result"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["motion.npz", "timeline.json"]
+
+
+def test_publish_without_overwrite_never_replaces_a_file_that_appeared_meanwhile(tmp_path):
+    from model_core.safe_output import OutputError, atomic_output
+
+    out = tmp_path / "race.npz"
+    with pytest.raises(OutputError, match="appeared while it was being written"):
+        with atomic_output(out, overwrite=False) as temporary:
+            temporary.write_bytes(b"mine")
+            out.write_bytes(b"the other process's")
+    assert out.read_bytes() == b"the other process's"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["race.npz"]
+
+
+def test_stale_temporaries_of_dead_writers_are_removed_and_live_ones_kept(tmp_path):
+    from model_core.safe_output import TEMP_TAG, remove_stale_temporaries
+
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    stale = tmp_path / f".scene{TEMP_TAG}{int(dead.stdout)}.blend"
+    live = tmp_path / f".scene{TEMP_TAG}{os.getpid()}.blend"
+    user = tmp_path / ".scene.blend"
+    for path in (stale, live, user):
+        path.write_bytes(b"x")
+    assert remove_stale_temporaries(tmp_path) == [stale]
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([live.name, user.name])
