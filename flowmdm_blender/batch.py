@@ -4,6 +4,7 @@ From the repository root, with the project's environment (bpy module):
 
     python -m flowmdm_blender.batch TIMELINE.json --out scene.blend [--render preview.png]
         [--render-anim out.mp4] [--checkpoint P] [--clip P] [--steps N] [--seed S] [--device D]
+        [--summary summary.json] [--log-level warning]
     python -m flowmdm_blender.batch timelines/ --out scenes/ [--render previews/] [--shard 1/4]
 
 Without a timeline the bundled demo timeline is used. Run this way, the command first installs the
@@ -13,20 +14,25 @@ jobs run exactly the code animators run. Inside Blender, with the extension inst
     blender -b --python-expr "import sys; from bl_ext.user_default.flowmdm.flowmdm_blender import batch; \
 sys.exit(batch.main(sys.argv[sys.argv.index('--') + 1:]))" -- TIMELINE.json --out scene.blend
 
-Existing outputs are never replaced unless --overwrite is given.
+Existing outputs are never replaced unless --overwrite is given; a job whose outputs all exist is
+skipped. Every output is written to a temporary file beside it and renamed into place, under a lock
+file that a second batch writing the same output finds taken. Exit codes: 0 all done or skipped,
+1 a job failed (or its output was taken), 2 bad arguments, 130 / 143 cancelled (SIGINT / SIGTERM).
 """
 from __future__ import annotations
 
 import argparse
+import hashlib
 import importlib
 import os
-import shutil
 import sys
-import tempfile
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from .engine import submodule
+from . import batch_guard
+from .batch_guard import log
+from .engine import model_core, submodule
 
 EXTENSION_MODULE = "bl_ext.user_default.flowmdm"
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -43,9 +49,14 @@ class Job:
     blend: Path
     render: Path | None = None
     animation: Path | None = None
+    conflict: str | None = None  # why the job cannot run (some of its outputs exist already)
 
     def outputs(self) -> list[Path]:
-        return [p for p in (self.blend, self.render, self.animation) if p is not None]
+        """Every requested output; the .blend is written last, so it marks a finished job."""
+        return [p for p in (self.render, self.animation, self.blend) if p is not None]
+
+    def done(self) -> bool:
+        return all(p.exists() for p in self.outputs())
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -61,7 +72,18 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--fps", type=float, help="scene frame rate (default: the model's)")
     parser.add_argument("--shard", help="i/n: process only the i-th of n slices of a folder (1 ≤ i ≤ n)")
     parser.add_argument("--overwrite", action="store_true", help="replace existing outputs")
+    # ---- pipeline options (issue 10): summary and logging
+    parser.add_argument("--summary", type=Path, help="write a JSON summary of every job here (written last)")
+    parser.add_argument("--log-level", default="info", type=str.lower, choices=("debug", "info", "warning", "error"),
+                        help="info (default) prints each output; warning and error only problems")
     return parser
+
+
+def shard_of(name: str, count: int) -> int:
+    """The shard (1..count) of a timeline file, from a stable hash of its name: adding or removing a file
+    never moves the others to another shard."""
+    digest = hashlib.sha256(name.encode("utf-8", "surrogatepass")).digest()
+    return int.from_bytes(digest[:8], "big") % count + 1
 
 
 def parse_shard(text: str | None) -> tuple[int, int]:
@@ -76,8 +98,19 @@ def parse_shard(text: str | None) -> tuple[int, int]:
     return index, count
 
 
+def _check_outputs(job: Job, args) -> None:
+    """Symlinks, folders and the job's own inputs are refused whatever --overwrite says."""
+    inputs = [job.timeline, args.checkpoint, args.clip, args.smpl]
+    for path in job.outputs():
+        try:
+            model_core.check_output(path, inputs, overwrite=True, flag="output")
+        except model_core.OutputError as error:
+            raise BatchError(str(error)) from None
+        model_core.remove_stale_temporaries(path.parent)
+
+
 def plan_jobs(args) -> tuple[list[Job], list[Job]]:
-    """(jobs to run, jobs skipped because their outputs exist). Raises BatchError for bad input."""
+    """(jobs to run, jobs skipped because all their outputs exist). Raises BatchError for bad input."""
     timeline = args.timeline or DEMO_TIMELINE
     if args.steps < 1:
         raise BatchError(f"--steps must be at least 1, got {args.steps}")
@@ -91,7 +124,7 @@ def plan_jobs(args) -> tuple[list[Job], list[Job]]:
         jobs = [Job(f, args.out / f"{f.stem}.blend",
                     args.render / f"{f.stem}.png" if args.render else None,
                     args.render_anim / f"{f.stem}.mp4" if args.render_anim else None)
-                for f in files[index - 1::count]]
+                for f in files if shard_of(f.name, count) == index]
     elif timeline.is_file():
         if args.shard is not None:
             raise BatchError("--shard splits a folder of timelines; TIMELINE is a single file")
@@ -100,143 +133,106 @@ def plan_jobs(args) -> tuple[list[Job], list[Job]]:
         jobs = [Job(timeline, args.out, args.render, args.render_anim)]
     else:
         raise BatchError(f"timeline not found: {timeline}")
+    for job in jobs:
+        _check_outputs(job, args)
+    if args.summary is not None:
+        try:
+            model_core.check_output(args.summary, [timeline], args.overwrite, flag="--summary")
+        except ValueError as error:
+            raise BatchError(str(error)) from None
     if args.overwrite:
         return jobs, []
-    todo = [job for job in jobs if not any(p.exists() for p in job.outputs())]
-    skipped = [job for job in jobs if job not in todo]
-    if skipped and timeline.is_file():
-        existing = next(p for p in skipped[0].outputs() if p.exists())
-        raise BatchError(f"{existing} exists; pass --overwrite to replace it")
+    skipped = [job for job in jobs if job.done()]
+    todo = [job for job in jobs if job not in skipped]
+    for job in todo:
+        existing = [p for p in job.outputs() if p.exists()]
+        if existing:
+            job.conflict = (f"{existing[0]} exists but {next(p for p in job.outputs() if not p.exists())} does "
+                            f"not; pass --overwrite to redo the job")
+    if timeline.is_file() and todo and todo[0].conflict:
+        raise BatchError(todo[0].conflict)
     return todo, skipped
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    args.started = time.time()
+    batch_guard.configure_logging(args.log_level)
+    for folder in batch_guard.remove_stale_user_folders():
+        log().info(f"removed {folder}, left by a batch run that was killed")
+    try:
+        with batch_guard.cancellable():
+            return _main(args)
+    except (batch_guard.Cancelled, KeyboardInterrupt) as cancel:
+        print("cancelled", file=sys.stderr, flush=True)
+        return cancel.exit_code if isinstance(cancel, batch_guard.Cancelled) else 130
+
+
+def _main(args) -> int:
     try:
         jobs, skipped = plan_jobs(args)
     except BatchError as error:
-        print(f"error: {error}", file=sys.stderr)
+        log().error(str(error))
         return 2
     for job in skipped:
-        print(f"skip {job.timeline.name}: {job.blend} exists (pass --overwrite to replace it)")
+        log().info(f"skipped {job.timeline.name}: {job.blend} exists (pass --overwrite to replace it)")
     if not jobs:
-        print("nothing to do")
+        log().info("nothing to do")
+        if args.summary is not None:
+            from .batch_summary import skipped_record, write_summary
+            write_summary(args, [skipped_record(job, args) for job in skipped], exit_code=0)
         return 0
     if __package__.partition(".")[0] == "flowmdm_blender":  # `python -m`: not yet inside the extension
-        return _run_as_extension(args, jobs)
-    return run_jobs(args, jobs)
+        return _run_as_extension(args, jobs, skipped)
+    return run_jobs(args, jobs, skipped)
 
 
-def _run_as_extension(args, jobs: list[Job]) -> int:
+def _run_as_extension(args, jobs: list[Job], skipped: list[Job]) -> int:
     """Install this repository as the `flowmdm` extension, enable it, and run the jobs there.
 
-    In a fresh process the extension goes into a temporary Blender user folder (removed afterwards);
-    when bpy is already imported, into that session's own user extensions, as a link, for the run.
+    In a fresh process the extension goes into a temporary Blender user folder (removed afterwards, and
+    at the next start if this run is killed); when bpy is already imported, into that session's own user
+    extensions, as a link, for the run.
     """
     user_folder = None
     if "bpy" not in sys.modules:
-        user_folder = tempfile.mkdtemp(prefix="flowmdm-batch-")
+        user_folder = batch_guard.make_user_folder()
         os.environ["BLENDER_USER_RESOURCES"] = user_folder  # read when bpy is first imported
-    import bpy
-    import addon_utils  # importable only after bpy
-
-    repo = Path(bpy.utils.user_resource('EXTENSIONS')) / "user_default"
-    repo.mkdir(parents=True, exist_ok=True)
-    link = repo / "flowmdm"
-    made_link = not os.path.lexists(link)
-    if made_link:
-        link.symlink_to(REPO_ROOT, target_is_directory=True)
-    was_enabled = EXTENSION_MODULE in bpy.context.preferences.addons
+    made_link = was_enabled = False
+    link = None
     try:
+        import bpy
+        import addon_utils  # importable only after bpy
+
+        repo = Path(bpy.utils.user_resource('EXTENSIONS')) / "user_default"
+        repo.mkdir(parents=True, exist_ok=True)
+        link = repo / "flowmdm"
+        made_link = not os.path.lexists(link)
+        if made_link:
+            link.symlink_to(REPO_ROOT, target_is_directory=True)
+        was_enabled = EXTENSION_MODULE in bpy.context.preferences.addons
         if not was_enabled:
             addon_utils.enable(EXTENSION_MODULE, default_set=True, handle_error=_raise)
         installed = importlib.import_module(f"{EXTENSION_MODULE}.flowmdm_blender.batch")
-        return installed.run_jobs(args, [installed.Job(**vars(job)) for job in jobs])
+        return installed.run_jobs(args, [installed.Job(**vars(job)) for job in jobs],
+                                  [installed.Job(**vars(job)) for job in skipped])
     finally:
-        if not was_enabled and user_folder is None:
-            addon_utils.disable(EXTENSION_MODULE, default_set=True)
-        if made_link:
+        if not was_enabled and user_folder is None and "addon_utils" in sys.modules:
+            sys.modules["addon_utils"].disable(EXTENSION_MODULE, default_set=True)
+        if made_link and link is not None:
             link.unlink()
         if user_folder is not None:
-            shutil.rmtree(user_folder, ignore_errors=True)
+            batch_guard.remove_user_folder(user_folder)
 
 
 def _raise(error):
     raise error
 
 
-def _progress_bar(name: str):
-    """A tqdm bar fed by the generate progress callback (plain lines without tqdm)."""
-    try:
-        from tqdm import tqdm
-    except ImportError:
-        return None, lambda p: print(f"{name}: step {p.step}/{p.total}", file=sys.stderr)
-    bar = tqdm(desc=name, unit="step", file=sys.stderr)
-
-    def update(progress):
-        bar.total = progress.total
-        bar.n = progress.step
-        bar.refresh()
-    return bar, update
-
-
-def run_jobs(args, jobs: list[Job]) -> int:
-    """Generate every job in this Blender session; 0 when all succeed, 1 if any failed."""
-    from . import generate, model_cache
-
-    settings = generate.Settings(
-        checkpoint=str(args.checkpoint or generate.bundled_checkpoint()),
-        clip_path=str(args.clip) if args.clip else None, device=args.device, steps=args.steps,
-        guidance=args.guidance, bpe_fraction=args.bpe_fraction,
-        smpl_model_path=str(args.smpl) if args.smpl else None)
-    try:
-        model = model_cache.get_model(settings.checkpoint, settings.clip_path, model_cache.resolve_device(settings.device))
-    except Exception as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 2
-    failures = 0
-    for job in jobs:
-        try:
-            run_job(job, args, settings, float(model.config.fps))
-        except Exception as error:  # one bad timeline must not stop a folder
-            print(f"error: {job.timeline.name}: {error}", file=sys.stderr)
-            failures += 1
-    return 1 if failures else 0
-
-
-def run_job(job: Job, args, settings, model_fps: float) -> None:
-    import bpy
-
-    from . import generate, properties, render, timeline_io
-
-    bpy.ops.wm.read_homefile(use_empty=True)
-    bpy.context.preferences.filepaths.save_version = 0  # no .blend1 backups beside batch outputs
-    scene = bpy.context.scene
-    scene.render.fps, scene.render.fps_base = _fps_pair(args.fps or model_fps)
-    strips = timeline_io.read_timeline_file(str(job.timeline), properties.scene_fps(scene), model_fps, scene_start=1)
-    properties.write_strips(scene, strips, 0)
-    scene.flowmdm.seed = args.seed
-    bar, on_progress = _progress_bar(job.timeline.stem)
-    try:
-        info = generate.generate_blocking(scene, settings, on_progress)
-    finally:
-        if bar is not None:
-            bar.close()
-    job.blend.parent.mkdir(parents=True, exist_ok=True)
-    bpy.ops.wm.save_as_mainfile(filepath=str(job.blend), check_existing=False)
-    if job.render is not None:
-        print(f"rendered {render.render_preview(scene, job.render)}")
-    if job.animation is not None:
-        print(f"rendered {render.render_animation(scene, job.animation)}")
-    if job.render is not None or job.animation is not None:
-        bpy.ops.wm.save_as_mainfile(filepath=str(job.blend), check_existing=False)  # with the render camera
-    print(f"wrote {job.blend} ({info.action_name}, frames {info.frame_start}–{info.frame_end})")
-
-
-def _fps_pair(fps: float) -> tuple[int, float]:
-    """Blender stores fps as an integer over a base (29.97 = 30 / 1.001)."""
-    whole = max(1, round(fps))
-    return whole, whole / fps
+def run_jobs(args, jobs: list[Job], skipped: list[Job] = ()) -> int:
+    """Generate every job in this Blender session; 0 when all succeed, 1 if any failed, 2 no model."""
+    from .batch_run import run_jobs as run
+    return run(args, jobs, list(skipped))
 
 
 if __name__ == "__main__":

@@ -16,6 +16,8 @@ _EXPORTS = {
     "compose": "composition", "Motion": "composition", "Cancelled": "composition",
     "read_timeline": "timeline", "write_timeline": "timeline", "load_timeline": "timeline",
     "FlowMDMConfig": "config", "FlowMDM": "denoiser",
+    "check_output": "safe_output", "atomic_output": "safe_output", "OutputError": "safe_output",
+    "pid_alive": "safe_output", "remove_stale_temporaries": "safe_output", "foot_skating": "corpus.quality",
 }
 
 __all__ = sorted(_EXPORTS)
