@@ -84,22 +84,37 @@ def save_checkpoint(path: str | os.PathLike, model: FlowMDM, train_state: dict |
     return path
 
 
-def load_weights(model: FlowMDM, state: dict[str, torch.Tensor], source: str = "checkpoint") -> None:
-    """Strict load with readable errors: missing, unexpected and mis-shaped keys are named."""
+def load_weights(model: FlowMDM, state: dict[str, torch.Tensor], source: str = "checkpoint",
+                 tolerate_extra: bool = False) -> None:
+    """Strict load with readable errors: missing, unexpected and mis-shaped keys, and weights that are not
+    finite, are named. `tolerate_extra` (official files): when the layout is otherwise complete, unknown extra
+    keys (buffers of other x-transformers versions) are ignored with a warning, as the official loader
+    (`load_state_dict(strict=False)`) ignores them."""
     expected = model.state_dict()
     state = {k: v for k, v in state.items() if k not in TOLERATED_KEYS and not k.startswith("clip_model.")}
+    not_tensors = [k for k, v in state.items() if not torch.is_tensor(v)]
+    if not_tensors:
+        raise CheckpointError(f"{source}: entries that are not tensors: {_first(not_tensors)}")
     missing = [k for k in expected if k not in state and k not in REGENERABLE_KEYS]
     unexpected = [k for k in state if k not in expected]
+    hint = _layer_count_hint(model, state)
+    if unexpected and tolerate_extra and not missing and not hint:
+        warnings.warn(f"{source}: ignoring {len(unexpected)} unknown extra key(s) {_first(unexpected)}", stacklevel=3)
+        state = {k: v for k, v in state.items() if k in expected}
+        unexpected = []
     if missing or unexpected:
         raise CheckpointError(f"{source} does not match the FlowMDM layout: "
                               f"{len(missing)} missing key(s) {_first(missing)}, "
-                              f"{len(unexpected)} unexpected key(s) {_first(unexpected)}"
-                              + _layer_count_hint(model, state))
+                              f"{len(unexpected)} unexpected key(s) {_first(unexpected)}" + hint)
     wrong = [f"{k}: file {tuple(v.shape)} vs model {tuple(expected[k].shape)}"
              for k, v in state.items() if tuple(v.shape) != tuple(expected[k].shape)]
     if wrong:
         raise CheckpointError(f"{source}: weights do not fit the configuration (latent_dim / layers / num_heads / "
                               f"dataset in args.json or the stored config): {_first(wrong)}")
+    broken = [k for k, v in state.items() if v.is_floating_point() and not bool(torch.isfinite(v).all())]
+    if broken:
+        raise CheckpointError(f"{source}: {len(broken)} tensor(s) hold NaN or Inf values {_first(broken)}; the file "
+                              f"is damaged or comes from a diverged training run")
     _warn_if_formula_differs(model, state, source)
     model.load_state_dict(state, strict=False)
 
@@ -123,12 +138,12 @@ def _load_official(path: Path, state: dict, clip_path, device) -> Checkpoint:
                                 f"model*.pt (results/babel/FlowMDM/, results/humanml/FlowMDM/): put it in the "
                                 f"same folder as {path.name}")
     try:
-        args = json.loads(args_path.read_text())
+        args = json.loads(args_path.read_text(encoding="utf-8-sig"))
         config = FlowMDMConfig.from_args_json(args)
-    except (json.JSONDecodeError, ValueError) as error:
+    except (json.JSONDecodeError, UnicodeDecodeError, ValueError, TypeError) as error:
         raise CheckpointError(f"{args_path}: {error}") from None
     model = FlowMDM(config)
-    load_weights(model, state, source=str(path))
+    load_weights(model, state, source=str(path), tolerate_extra=True)
     model.to(device).eval()
     model.text_encoder = _build_text_encoder(
         {"kind": "clip", "config": {"hml_20_tokens": config.dataset == "humanml"}, "state_dict": None},

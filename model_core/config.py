@@ -29,6 +29,34 @@ DATASET_DEFAULTS: dict[str, dict[str, Any]] = {
 # args.json fields that fix the architecture; an official file always has them (vars(args) is dumped whole).
 REQUIRED_ARGS = ("dataset", "latent_dim", "layers", "num_heads", "rpe_horizon")
 
+# Sane bounds, far above the official models (in brackets), checked before anything is allocated: a typo
+# such as `latent_dim: 200000` would otherwise ask for ~160 GB and `diffusion_steps: 1e9` would never end.
+SIZE_LIMITS: dict[str, tuple[int, int]] = {
+    "feature_dim": (1, 4096),          # [135, 263]
+    "latent_dim": (2, 4096),           # [512]
+    "layers": (1, 64),                 # [8]
+    "num_heads": (1, 64),              # [4]
+    "dim_head": (2, 1024),             # [64]
+    "ff_size": (1, 32768),             # [1024]
+    "rpe_horizon": (1, 5000),          # [100, 150, 200]
+    "clip_dim": (1, 4096),             # [512]
+    "diffusion_steps": (1, 10000),     # [1000]
+    "min_segment_frames": (1, 100000),
+    "max_segment_frames": (1, 100000),
+    "max_total_frames": (1, 1000000),  # [10000]
+}
+MAX_PARAMETERS = 1_000_000_000         # [~12 M for the official models]; 4 GB of fp32 weights
+FRACTIONS = ("dropout", "cond_mask_prob", "bpe_training_ratio", "bpe_fraction")
+SUPPORTED_SCHEDULE = ("noise_schedule", "cosine", "sigma_small", True)
+
+
+def whole_number(name: str, value: Any) -> int:
+    """An int field's value (a float such as 1e3 that is whole is accepted, as JSON writes them)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or value != value or value in (
+            float("inf"), float("-inf")) or int(value) != value:
+        raise ValueError(f"field '{name}' must be a whole number, got {value!r}")
+    return int(value)
+
 
 @dataclass
 class FlowMDMConfig:
@@ -56,16 +84,49 @@ class FlowMDMConfig:
 
     def __post_init__(self) -> None:
         if self.dataset not in DATASET_DEFAULTS:
-            raise ValueError(f"FlowMDMConfig.dataset must be one of {sorted(DATASET_DEFAULTS)}, got {self.dataset!r}")
+            raise ValueError(f"field 'dataset' must be one of {sorted(DATASET_DEFAULTS)}, got {self.dataset!r}")
         for name, value in DATASET_DEFAULTS[self.dataset].items():
             if getattr(self, name) is None:
                 setattr(self, name, value)
+        self._check_sizes()
         if self.latent_dim % 2:
-            raise ValueError(f"latent_dim must be even (sin|cos positional encoding), got {self.latent_dim}")
-        if self.rpe_horizon < 1:
-            raise ValueError(f"rpe_horizon must be >= 1 frame, got {self.rpe_horizon}")
+            raise ValueError(f"field 'latent_dim' must be even (sin|cos positional encoding), got {self.latent_dim}")
         if self.rotary_dim % 2:
-            raise ValueError(f"rotary width {self.rotary_dim} must be even; choose an even dim_head")
+            raise ValueError(f"field 'dim_head': rotary width {self.rotary_dim} must be even; choose an even dim_head")
+        name, schedule, flag, small = SUPPORTED_SCHEDULE
+        if self.noise_schedule != schedule:
+            raise ValueError(f"field '{name}' is {self.noise_schedule!r}; this engine implements only the "
+                             f"'{schedule}' schedule every official FlowMDM checkpoint uses")
+        if self.sigma_small is not small:
+            raise ValueError(f"field '{flag}' is {self.sigma_small!r}; this engine implements only sigma_small: "
+                             f"true (fixed small variances), as every official FlowMDM checkpoint uses")
+
+    def _check_sizes(self) -> None:
+        """Types and bounds of every size, before a single tensor is allocated."""
+        for name, (low, high) in SIZE_LIMITS.items():
+            value = whole_number(name, getattr(self, name))
+            if not low <= value <= high:
+                raise ValueError(f"field '{name}' = {value} is outside the supported range {low}–{high}; "
+                                 f"is the file damaged or mistyped?")
+            setattr(self, name, value)
+        for name in FRACTIONS:
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 <= value <= 1.0:
+                raise ValueError(f"field '{name}' must be a number from 0 to 1, got {value!r}")
+        if isinstance(self.guidance, bool) or not isinstance(self.guidance, (int, float)) \
+                or not -100.0 <= self.guidance <= 100.0:
+            raise ValueError(f"field 'guidance' must be a number from -100 to 100, got {self.guidance!r}")
+        if self.estimated_parameters > MAX_PARAMETERS:
+            raise ValueError(f"fields 'latent_dim' / 'layers' / 'ff_size' / 'num_heads' / 'dim_head' describe a model "
+                             f"of ~{self.estimated_parameters / 1e9:.1f} billion weights (at most "
+                             f"{MAX_PARAMETERS / 1e9:g} billion are supported); is the file damaged or mistyped?")
+
+    @property
+    def estimated_parameters(self) -> int:
+        """Weights of the transformer stack (the bulk of the model): attention q, k, v, out and feed-forward."""
+        d = self.latent_dim
+        per_pair = 4 * d * self.attention_inner_dim + 2 * d * self.ff_inner_dim
+        return self.layers * per_pair + d * (2 * self.feature_dim + self.clip_dim)
 
     # ---- derived sizes --------------------------------------------------------------------------------
     @property
@@ -111,23 +172,24 @@ class FlowMDMConfig:
                              f"has {list(REQUIRED_ARGS)} (written by runners/train.py)")
         dataset = args["dataset"]
         if dataset not in ("babel", "humanml"):
-            raise ValueError(f"args.json: dataset {dataset!r} is not supported; FlowMDM releases 'babel' and 'humanml'")
-        horizon = int(args["rpe_horizon"])
+            raise ValueError(f"field 'dataset': dataset {dataset!r} is not supported; FlowMDM releases 'babel' and "
+                             f"'humanml'")
+        horizon = whole_number("rpe_horizon", args["rpe_horizon"])
         kw: dict[str, Any] = dict(
             dataset=dataset,
-            latent_dim=int(args["latent_dim"]),
-            layers=int(args["layers"]),
-            num_heads=int(args["num_heads"]),
+            latent_dim=whole_number("latent_dim", args["latent_dim"]),
+            layers=whole_number("layers", args["layers"]),
+            num_heads=whole_number("num_heads", args["num_heads"]),
             rpe_horizon=200 if horizon == -1 else horizon,   # official: -1 means 200
-            cond_mask_prob=float(args.get("cond_mask_prob", 0.1)),
-            diffusion_steps=int(args.get("diffusion_steps", 1000)),
-            noise_schedule=str(args.get("noise_schedule", "cosine")),
-            sigma_small=bool(args.get("sigma_small", True)),
-            bpe_training_ratio=float(args.get("bpe_training_ratio", 0.5)),
+            cond_mask_prob=args.get("cond_mask_prob", 0.1),
+            diffusion_steps=whole_number("diffusion_steps", args.get("diffusion_steps", 1000)),
+            noise_schedule=args.get("noise_schedule", "cosine"),
+            sigma_small=args.get("sigma_small", True),
+            bpe_training_ratio=args.get("bpe_training_ratio", 0.5),
         )
         for optional in ("ff_size", "dim_head"):
             if optional in args:
-                kw[optional] = int(args[optional])
+                kw[optional] = whole_number(optional, args[optional])
         return cls(**kw)
 
     def to_args_json(self) -> dict[str, Any]:

@@ -213,3 +213,93 @@ def test_unknown_own_format_version(tmp_path):
     torch.save({"format": "flowmdm-blender/9", "model": {}}, path)
     with pytest.raises(CheckpointError, match="unsupported checkpoint format 'flowmdm-blender/9'"):
         load_model(path)
+
+
+# ---- hostile or damaged files (issue 10) ------------------------------------------------------------------
+def _with_args(folder, **changes):
+    args = json.loads((folder / "args.json").read_text())
+    (folder / "args.json").write_text(json.dumps({**args, **changes}))
+
+
+@pytest.mark.parametrize("field, value", [("diffusion_steps", 1e9), ("latent_dim", 200000), ("layers", 100000),
+                                          ("num_heads", 5000), ("ff_size", 10 ** 8), ("rpe_horizon", 10 ** 7),
+                                          ("layers", 0), ("latent_dim", 512.5), ("layers", True), ("num_heads", "4")])
+def test_absurd_sizes_are_refused_before_anything_is_allocated(tmp_path, monkeypatch, field, value):
+    import model_core.checkpoint as checkpoint
+
+    path = write_official_checkpoint(tmp_path, tiny_config())
+    _with_args(tmp_path, **{field: value})
+
+    def never(config):
+        raise AssertionError("a model was allocated")
+    monkeypatch.setattr(checkpoint, "FlowMDM", never)
+    with pytest.raises(CheckpointError, match=rf"args.json: field '{field}'"):
+        load_model(path)
+
+
+def test_a_model_too_large_in_total_is_refused_by_its_size(tmp_path, monkeypatch):
+    import model_core.checkpoint as checkpoint
+
+    path = write_official_checkpoint(tmp_path, tiny_config())
+    _with_args(tmp_path, latent_dim=4096, layers=64, ff_size=32768, num_heads=64)
+    monkeypatch.setattr(checkpoint, "FlowMDM", None)  # (~35 billion weights: never try to build it)
+    with pytest.raises(CheckpointError, match=r"args.json: fields 'latent_dim' .* ~\d+\.\d billion weights"):
+        load_model(path)
+    official = FlowMDMConfig(dataset="babel")
+    assert 5e6 < official.estimated_parameters < 2e7  # the bound is ~80x the official model
+
+
+@pytest.mark.parametrize("changes, message", [
+    ({"noise_schedule": "linear"}, r"field 'noise_schedule' is 'linear'; this engine implements only the 'cosine'"),
+    ({"sigma_small": False}, r"field 'sigma_small' is False; .*sigma_small: true"),
+])
+def test_unsupported_diffusion_settings_are_refused(tmp_path, changes, message):
+    path = write_official_checkpoint(tmp_path, tiny_config())
+    _with_args(tmp_path, **changes)
+    with pytest.raises(CheckpointError, match=rf"args.json: {message}"):
+        load_model(path)
+
+
+def test_own_format_config_errors_name_the_file_and_the_field(tmp_path):
+    path = write_own_checkpoint(tmp_path / "own.pt", tiny_model())
+    payload = torch.load(path, weights_only=True)
+    payload["config"]["latent_dim"] = 200000
+    torch.save(payload, path)
+    with pytest.raises(CheckpointError, match=r"own.pt: stored config is invalid \(field 'latent_dim' = 200000 is "
+                                              r"outside the supported range 2–4096"):
+        load_model(path)
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), float("-inf")])
+def test_nan_or_inf_weights_are_refused(tmp_path, bad):
+    path = write_official_checkpoint(tmp_path, tiny_config())
+    state = torch.load(path, weights_only=True)
+    state["seqTransEncoder.attn_layers.layers.1.1.ff.3.weight"][3, 5] = bad
+    torch.save(state, path)
+    with pytest.raises(CheckpointError, match=r"1 tensor\(s\) hold NaN or Inf values "
+                                              r"\[seqTransEncoder.attn_layers.layers.1.1.ff.3.weight\]"):
+        load_model(path)
+    own = tmp_path / "own.pt"
+    model = tiny_model()
+    with torch.no_grad():
+        model.embed_text.bias[0] = bad
+    write_own_checkpoint(own, model)
+    with pytest.raises(CheckpointError, match=r"NaN or Inf values \[embed_text.bias\]"):
+        load_model(own)
+
+
+def test_unknown_extra_buffers_in_an_official_file_are_warned_about_and_ignored(tmp_path):
+    path = write_official_checkpoint(tmp_path, tiny_config())
+    reference = predictions(load_model(path), sample_inputs())
+    state = torch.load(path, weights_only=True)
+    state["seqTransEncoder.attn_layers.rotary_pos_emb.cached_freqs"] = torch.ones(4, 8)
+    state["embed_timestep.extra_buffer"] = torch.zeros(3)
+    torch.save(state, path)
+    with pytest.warns(UserWarning, match=r"ignoring 2 unknown extra key\(s\) \[seqTransEncoder.attn_layers"
+                                         r".rotary_pos_emb.cached_freqs, embed_timestep.extra_buffer\]"):
+        model = load_model(path)
+    assert all(torch.equal(a, b) for a, b in zip(predictions(model, sample_inputs()), reference))
+    # extra layers are not buffers: a file with more layers than args.json says is still an error
+    _with_args(tmp_path, layers=1)
+    with pytest.raises(CheckpointError, match=r"the file has 2 layers, .* says 1"):
+        load_model(path)
