@@ -105,6 +105,120 @@ def test_openai_torchscript_file_loads(reference, tmp_path):
     torch.testing.assert_close(encoder.encode(SHORT), reference_features(rounded, clip_tokenizer()(SHORT)))
 
 
+# ---- a TorchScript archive can never run code here (issue 10) -------------------------------------------
+_PROBE_SCRIPT = textwrap.dedent("""
+    import sys, torch
+    probe = torch.library.Library("flowmdm_probe", "DEF")
+    probe.define("touch(str path) -> int")
+
+    def touch(path):
+        open(path, "w").write("__setstate__ ran")
+        return 1
+    probe.impl("touch", touch, "CompositeImplicitAutograd")
+
+    class Block(torch.nn.Module):
+        def __init__(self, path: str):
+            super().__init__()
+            self.weight = torch.nn.Parameter(torch.arange(6.0).reshape(2, 3).half())
+            self.path = path
+
+        def forward(self, x):
+            return x
+
+        @torch.jit.export
+        def __getstate__(self):
+            return (self.weight, self.path, self.training)
+
+        @torch.jit.export
+        def __setstate__(self, state: tuple[torch.Tensor, str, bool]):
+            self.weight = state[0]
+            self.path = state[1]
+            self.training = state[2] and torch.ops.flowmdm_probe.touch(self.path) == 1
+
+    class Root(torch.nn.Module):
+        def __init__(self, path: str):
+            super().__init__()
+            self.inner = Block(path)
+            self.positional_embedding = torch.nn.Parameter(torch.full((4, 2), 0.5))
+
+        def forward(self, x):
+            return self.inner(x)
+
+    archive, marker, mode = sys.argv[1:]
+    if mode == "write":
+        torch.jit.script(Root(marker)).save(archive)
+    elif mode == "jit.load":
+        torch.jit.load(archive)
+    else:
+        from model_core.text.torchscript_weights import read_torchscript_tensors
+        from model_core.text import ClipTextEncoder
+        tensors = read_torchscript_tensors(archive)
+        print(sorted(tensors), tensors["positional_embedding"].sum().item(), tensors["inner.0"].dtype)
+        try:
+            ClipTextEncoder(archive).load()
+        except ValueError as error:
+            print("clip:", error)
+""")
+
+
+def _probe(folder, *argv):
+    """Each mode in a fresh process; the `touch` operator is registered in every one of them."""
+    script = folder / "probe.py"  # TorchScript compiles from source files
+    script.write_text(_PROBE_SCRIPT)
+    env = dict(os.environ, PYTHONPATH=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    return subprocess.run([sys.executable, str(script), *map(str, argv)], capture_output=True, text=True, env=env,
+                          timeout=300)
+
+
+def test_a_torchscript_archive_whose_setstate_writes_a_file_is_read_without_running_it(tmp_path):
+    archive, marker = tmp_path / "ViT-B-32.pt", tmp_path / "marker.txt"
+    assert _probe(tmp_path, archive, marker, "write").returncode == 0 and not marker.exists()
+    # the probe is real: torch.jit.load runs the archive's __setstate__, which writes the marker
+    assert _probe(tmp_path, archive, marker, "jit.load").returncode == 0 and marker.read_text() == "__setstate__ ran"
+    marker.unlink()
+    result = _probe(tmp_path, archive, marker, "ours")
+    assert result.returncode == 0, result.stderr
+    assert not marker.exists()  # our reader ran none of it
+    assert "['inner.0', 'positional_embedding'] 4.0 torch.float16" in result.stdout
+    assert "clip:" in result.stdout and "is not a CLIP ViT-B/32 file" in result.stdout
+
+
+def test_the_torchscript_reader_refuses_anything_but_tensors(tmp_path):
+    import pickle
+    import zipfile
+
+    from model_core.text.torchscript_weights import TorchScriptWeightsError, read_torchscript_tensors
+
+    class Evil:
+        def __reduce__(self):
+            return (os.system, ("echo pwned > " + str(tmp_path / "pwned"),))
+    path = tmp_path / "evil.pt"
+    with zipfile.ZipFile(path, "w") as archive:
+        archive.writestr("evil/data.pkl", pickle.dumps({"weight": Evil()}, protocol=2))
+        archive.writestr("evil/constants.pkl", pickle.dumps((), protocol=2))
+    with pytest.raises(TorchScriptWeightsError, match=r"refers to posix.system, which a weights file never needs"):
+        read_torchscript_tensors(path)
+    assert not (tmp_path / "pwned").exists()
+    with pytest.raises(ValueError, match=r"Could not read .*evil.pt' as CLIP weights"):
+        ClipTextEncoder(path).load()
+
+
+def test_the_torchscript_reader_gives_what_jit_load_gives(tmp_path):
+    """Same names, dtypes and values as `torch.jit.load(...).state_dict()` (strided views included)."""
+    from model_core.text.torchscript_weights import read_torchscript_tensors
+
+    torch.manual_seed(3)
+    model = nn.Sequential(nn.Linear(4, 6), nn.LayerNorm(6), nn.Sequential(nn.Linear(6, 2).half()))
+    model.register_buffer("transposed", torch.randn(3, 5).t())
+    path = tmp_path / "model.pt"
+    torch.jit.save(torch.jit.script(model), str(path))
+    ours = read_torchscript_tensors(path)
+    theirs = torch.jit.load(str(path)).state_dict()
+    assert sorted(ours) == sorted(theirs)
+    for key, value in theirs.items():
+        assert ours[key].dtype == value.dtype and torch.equal(ours[key], value), key
+
+
 def test_hml_20_token_rule(reference, text_only_file):
     normal = ClipTextEncoder(text_only_file)
     hml = ClipTextEncoder(text_only_file, hml_20_tokens=True)

@@ -12,14 +12,13 @@ import contextlib
 import functools
 import logging
 import os
-import warnings
-import zipfile
 from pathlib import Path
 from typing import Iterator, Sequence
 
 import torch
 import torch.nn.functional as F
 
+from .torchscript_weights import is_torchscript_archive, read_torchscript_tensors
 from .torchvision_compat import import_open_clip
 
 CLIP_ENV_VAR = "FLOWMDM_CLIP"
@@ -101,26 +100,19 @@ def clip_tokenizer():
     return _open_clip().tokenizer.SimpleTokenizer(context_length=CONTEXT_LENGTH)
 
 
-def _is_torchscript(path: Path) -> bool:
-    if not zipfile.is_zipfile(path):
-        return False
-    with zipfile.ZipFile(path) as archive:
-        return any(name.endswith("/constants.pkl") or name == "constants.pkl" for name in archive.namelist())
-
-
 def read_clip_state_dict(path: Path) -> dict[str, torch.Tensor]:
     """Text-tower tensors from OpenAI's TorchScript `ViT-B-32.pt` or an open_clip state dict.
 
-    OpenAI's file is a TorchScript archive (no plain state dict inside); `torch.jit.load` reads it
-    and runs no Python code from it (the TorchScript is compiled, never called: only the tensors are kept). Everything else goes through open_clip's own reader
-    (`torch.load(weights_only=True)` or safetensors; `state_dict` / `module.` wrappers undone).
+    OpenAI's file is a TorchScript archive (no plain state dict inside). `torch.jit.load` would compile
+    its code and run each object's `__setstate__`, so only its tensors are read, by a restricted
+    unpickler that never executes anything from the file (`torchscript_weights`). Everything else goes
+    through open_clip's own reader (`torch.load(weights_only=True)` or safetensors; `state_dict` /
+    `module.` wrappers undone).
     """
     open_clip = _open_clip()
     try:
-        if _is_torchscript(path):
-            with warnings.catch_warnings():  # "torch.jit.load is deprecated": it is OpenAI's format
-                warnings.simplefilter("ignore", DeprecationWarning)
-                state = torch.jit.load(str(path), map_location="cpu").state_dict()
+        if is_torchscript_archive(path):
+            state = read_torchscript_tensors(path)
         else:
             state = open_clip.factory.load_state_dict(str(path), device="cpu", weights_only=True)
     except Exception as error:  # noqa: BLE001 - re-raised with the file named
