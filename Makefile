@@ -20,9 +20,10 @@ test-main: setup
 test-blender-42: setup-bpy42
 	$(VENV_PY_42) -m pytest $(PYTEST_ARGS) -m blender
 
-# Compose the demo timeline with the bundled model into a .blend and a preview render.
+# Compose the demo timeline with the bundled model into a .blend, a preview render and a labelled contact sheet.
 demo: setup
-	$(VENV_PY) -m flowmdm_blender.batch model_core/data/scenarios/demo_timeline.json --out out/demo.blend --render out/demo.png
+	$(VENV_PY) -m flowmdm_blender.batch model_core/data/scenarios/demo_timeline.json --out out/demo.blend \
+		--render out/demo.png --render-sheet out/demo_sheet.png --summary out/demo_summary.json
 
 bench: setup
 	$(VENV_PY) -m model_core.bench

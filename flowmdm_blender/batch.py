@@ -4,7 +4,7 @@ From the repository root, with the project's environment (bpy module):
 
     python -m flowmdm_blender.batch TIMELINE.json --out scene.blend [--render preview.png]
         [--render-anim out.mp4] [--checkpoint P] [--clip P] [--steps N] [--seed S] [--device D]
-        [--summary summary.json] [--log-level warning]
+        [--render-sheet sheet.png] [--summary summary.json] [--log-level warning]
     python -m flowmdm_blender.batch timelines/ --out scenes/ [--render previews/] [--shard 1/4]
 
 Without a timeline the bundled demo timeline is used. Run this way, the command first installs the
@@ -49,11 +49,12 @@ class Job:
     blend: Path
     render: Path | None = None
     animation: Path | None = None
+    sheet: Path | None = None
     conflict: str | None = None  # why the job cannot run (some of its outputs exist already)
 
     def outputs(self) -> list[Path]:
         """Every requested output; the .blend is written last, so it marks a finished job."""
-        return [p for p in (self.render, self.animation, self.blend) if p is not None]
+        return [p for p in (self.render, self.animation, self.sheet, self.blend) if p is not None]
 
     def done(self) -> bool:
         return all(p.exists() for p in self.outputs())
@@ -72,8 +73,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--fps", type=float, help="scene frame rate (default: the model's)")
     parser.add_argument("--shard", help="i/n: process only the i-th of n slices of a folder (1 ≤ i ≤ n)")
     parser.add_argument("--overwrite", action="store_true", help="replace existing outputs")
-    # ---- pipeline options (issue 10): summary and logging
-    parser.add_argument("--summary", type=Path, help="write a JSON summary of every job here (written last)")
+    # ---- pipeline options (issue 10): contact sheet, summary and logging
+    parser.add_argument("--render-sheet", type=Path, help="labelled contact sheet PNG, one or two frames per strip "
+                        "(a folder in folder mode)")
+    parser.add_argument("--sheet-frames", type=int, default=2, choices=(1, 2), help="frames per strip on the sheet")
+    parser.add_argument("--summary", type=Path, help="write a JSON summary of every job here (written last, "
+                        "replaced by each run)")
     parser.add_argument("--log-level", default="info", type=str.lower, choices=("debug", "info", "warning", "error"),
                         help="info (default) prints each output; warning and error only problems")
     return parser
@@ -123,21 +128,22 @@ def plan_jobs(args) -> tuple[list[Job], list[Job]]:
             raise BatchError(f"--out {args.out}: give a folder when TIMELINE is a folder")
         jobs = [Job(f, args.out / f"{f.stem}.blend",
                     args.render / f"{f.stem}.png" if args.render else None,
-                    args.render_anim / f"{f.stem}.mp4" if args.render_anim else None)
+                    args.render_anim / f"{f.stem}.mp4" if args.render_anim else None,
+                    args.render_sheet / f"{f.stem}_sheet.png" if args.render_sheet else None)
                 for f in files if shard_of(f.name, count) == index]
     elif timeline.is_file():
         if args.shard is not None:
             raise BatchError("--shard splits a folder of timelines; TIMELINE is a single file")
         if args.out.suffix != ".blend":
             raise BatchError(f"--out {args.out}: expected a .blend file path")
-        jobs = [Job(timeline, args.out, args.render, args.render_anim)]
+        jobs = [Job(timeline, args.out, args.render, args.render_anim, args.render_sheet)]
     else:
         raise BatchError(f"timeline not found: {timeline}")
     for job in jobs:
         _check_outputs(job, args)
     if args.summary is not None:
         try:
-            model_core.check_output(args.summary, [timeline], args.overwrite, flag="--summary")
+            model_core.check_output(args.summary, [timeline], overwrite=True, flag="--summary")  # a run's log
         except ValueError as error:
             raise BatchError(str(error)) from None
     if args.overwrite:

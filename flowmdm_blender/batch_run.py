@@ -137,6 +137,11 @@ def run_job(job, args, settings, model_fps: float, record: dict) -> None:
                 draw(scene, temporary)
         scene.render.filepath = kept_path  # the saved scene must not name the temporary file
         log().info(f"rendered {output}")
+    if job.sheet is not None:
+        from .contact_sheet import render_contact_sheet
+        with model_core.atomic_output(job.sheet, overwrite=args.overwrite) as temporary:
+            render_contact_sheet(scene, temporary, per_strip=args.sheet_frames)
+        log().info(f"rendered {job.sheet}")
     timings["render"] = round(time.perf_counter() - clock, 3)
 
     clock = time.perf_counter()

@@ -80,6 +80,15 @@ def ensure_camera(scene: bpy.types.Scene, resolution) -> bpy.types.Object:
         camera = bpy.data.objects.new(CAMERA_NAME, bpy.data.cameras.new(CAMERA_NAME))
         scene.collection.objects.link(camera)
     points, joints = motion_points(scene)
+    aim_camera(camera, points, joints, resolution)
+    scene.camera = camera
+    return camera
+
+
+def aim_camera(camera: bpy.types.Object, points: np.ndarray, joints: np.ndarray | None, resolution,
+               margin: float = FRAME_MARGIN) -> None:
+    """Place `camera` at a 3/4 front view of the character (facing from `joints` [K,J,3]), backed off
+    just far enough that every point [N,3] is inside the frame, with a margin."""
     centre = (points.min(0) + points.max(0)) / 2
     width, height = resolution
     data = camera.data
@@ -96,13 +105,11 @@ def ensure_camera(scene: bpy.types.Scene, resolution) -> bpy.types.Object:
     offsets = points - centre
     depth = offsets @ np.array(forward)
     distance = float(np.max(np.maximum(np.abs(offsets @ right) / tan_x, np.abs(offsets @ up) / tan_y) - depth))
-    distance = FRAME_MARGIN * max(distance, 0.5)
+    distance = margin * max(distance, 0.5)
     camera.location = Vector(centre) - forward * distance
     camera.rotation_mode = "QUATERNION"
     camera.rotation_quaternion = rotation
     data.clip_end = max(100.0, 4 * distance)
-    scene.camera = camera
-    return camera
 
 
 def ensure_light(scene: bpy.types.Scene) -> None:

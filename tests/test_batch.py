@@ -251,12 +251,16 @@ def test_inside_blender_the_installed_extension_runs_the_batch_directly(tmp_path
     write_timeline(folder / "b.json")
     try:
         assert installed.main([str(folder), "--out", str(tmp_path / "out"), "--checkpoint", tiny_checkpoint_path,
-                               "--steps", "2", "--fps", "24"]) == 0
+                               "--steps", "2", "--fps", "24", "--render-sheet", str(tmp_path / "sheets"),
+                               "--sheet-frames", "1"]) == 0
         scene = bpy.context.scene
         assert scene.render.fps == 24 and (scene.frame_start, scene.frame_end) == (1, 60)  # b: 75 model frames at 30 fps
+        sheet = bpy.data.images.load(str(tmp_path / "sheets" / "b_sheet.png"))
+        assert tuple(sheet.size) == (2 * 320, 320)  # b: two strips, one frame each
     finally:
         bpy.ops.wm.read_homefile(use_empty=True)
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["a.blend", "b.blend"]
+    assert sorted(p.name for p in (tmp_path / "sheets").iterdir()) == ["a_sheet.png", "b_sheet.png"]
 
 
 def test_a_failed_job_gives_exit_1_the_others_are_written_and_log_level_quiets_the_rest(

@@ -117,3 +117,55 @@ def test_the_camera_looks_at_the_characters_front(scene):
     to_camera = np.array(camera.location) - joints[:, 0].mean(0)
     assert np.dot(to_camera[:2], forward[:2]) > 0.7 * np.linalg.norm(to_camera[:2]) * np.linalg.norm(forward[:2])
     assert to_camera[2] > 0
+
+
+# ---- contact sheet (issue 10) -----------------------------------------------------------------------------
+def _render_state(scene):
+    r = scene.render
+    return (r.engine, r.resolution_x, r.resolution_y, r.resolution_percentage, r.filepath, r.use_file_extension,
+            r.use_stamp, r.use_stamp_note, r.stamp_note_text, r.stamp_font_size, tuple(r.stamp_foreground),
+            r.use_stamp_date, r.use_stamp_frame, r.image_settings.file_format, r.image_settings.color_mode,
+            scene.display.shading.color_type, scene.display.shading.light, scene.view_settings.view_transform,
+            scene.camera, scene.world, scene.frame_current,
+            len(bpy.data.objects), len(bpy.data.cameras), len(bpy.data.lights), len(bpy.data.worlds),
+            len(bpy.data.images), tuple(ob.hide_render for ob in scene.objects))
+
+
+def test_contact_sheet_tiles_follow_the_body_are_labelled_and_the_scene_is_left_as_it_was(scene, tmp_path):
+    from flowmdm_blender import contact_sheet
+    from flowmdm_blender.strips import Strip
+
+    motion = synthetic_motion(frames=90, seed=4)
+    apply.apply_motion(scene, motion, seed=0, frame_start=1)
+    strips = [Strip("walk forward", 1, 45), Strip("turn around and wave the right hand", 46, 45)]
+    camera = bpy.data.objects.new("Mine", bpy.data.cameras.new("Mine"))
+    scene.collection.objects.link(camera)
+    scene.camera = camera
+    scene.render.engine = "CYCLES"
+    scene.render.resolution_x, scene.render.resolution_y, scene.render.resolution_percentage = 1234, 567, 50
+    scene.render.filepath = "//renders/shot_"
+    scene.render.stamp_note_text = "the user's note"
+    scene.frame_set(17)
+    before = _render_state(scene)
+    tubes = contact_sheet._trajectory_tubes(scene)
+    assert len(tubes) == 3 and not any(ob.hide_render for ob in tubes)  # root and hands, hidden only in tiles
+
+    path = contact_sheet.render_contact_sheet(scene, tmp_path / "sheet.png", strips, per_strip=2, tile=(160, 160))
+    assert _render_state(scene) == before  # every setting, the camera, the frame and the data blocks
+
+    pixels = _pixels(path)[::-1]  # top row first
+    assert pixels.shape == (160, 4 * 160, 4)  # 2 strips x 2 frames in one row of 4
+    tiles = [pixels[:, i * 160:(i + 1) * 160, :3] for i in range(4)]
+    labels = [tile[:16] for tile in tiles]  # Blender's stamp band at the top of each tile
+    assert all((band > 0.9).any() for band in labels)  # white label text
+    assert not np.array_equal(labels[0], labels[2])  # each tile its own label
+    for tile in tiles:
+        body = tile[20:]
+        background = np.median(body.reshape(-1, 3), axis=0)
+        rows = np.flatnonzero((np.abs(body - background).sum(-1) > 0.1).any(1))
+        assert rows.size and rows[-1] - rows[0] > 0.5 * body.shape[0]  # the figure spans most of the tile
+    assert [t[2] for t in contact_sheet.sheet_frames(strips, 2)] == [12, 34, 57, 79]
+    assert contact_sheet.label(2, "turn around and wave the right hand", 79) == \
+        "2. turn around and wave the right hand · frame 79"
+    with pytest.raises(ValueError, match="1 or 2"):
+        contact_sheet.sheet_frames(strips, 3)
