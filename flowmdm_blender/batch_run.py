@@ -133,13 +133,13 @@ def run_job(job, args, settings, model_fps: float, record: dict) -> None:
         if draw is render.render_animation and not render.ffmpeg_available():
             output = draw(scene, output)  # a folder of PNG frames beside it (render_animation warns)
         else:
-            with model_core.atomic_output(output, overwrite=args.overwrite) as temporary:
+            with model_core.atomic_output(output, overwrite=args.overwrite) as temporary, _without_blender_report():
                 draw(scene, temporary)
         scene.render.filepath = kept_path  # the saved scene must not name the temporary file
         log().info(f"rendered {output}")
     if job.sheet is not None:
         from .contact_sheet import render_contact_sheet
-        with model_core.atomic_output(job.sheet, overwrite=args.overwrite) as temporary:
+        with model_core.atomic_output(job.sheet, overwrite=args.overwrite) as temporary, _without_blender_report():
             render_contact_sheet(scene, temporary, per_strip=args.sheet_frames)
         log().info(f"rendered {job.sheet}")
     timings["render"] = round(time.perf_counter() - clock, 3)
@@ -154,7 +154,8 @@ def run_job(job, args, settings, model_fps: float, record: dict) -> None:
 
 @contextlib.contextmanager
 def _without_blender_report():
-    """Blender prints 'Info: Saved copy as "<temporary>"'; the batch's own 'wrote' line names the real file."""
+    """Blender prints 'Saved: <temporary>' for each file; the batch's own 'wrote' / 'rendered' lines name the
+    real file. Blender's own stdout is muted for the block (warnings and errors go to stderr still)."""
     sys.stdout.flush()
     kept = os.dup(1)
     try:

@@ -18,9 +18,10 @@ import numpy as np
 from mathutils import Vector
 
 from .armature import HEAD_TOP, find_armature
-from .trajectories import COLLECTION, armature_joints
+from .trajectories import ATTRIBUTE, armature_joints
 
-CAMERA_NAME, LIGHT_NAME = "FlowMDM Camera", "FlowMDM Light"
+CAMERA_NAME, LIGHT_NAME = "FlowMDM Camera", "FlowMDM Light"  # names given when made; found by the tag
+ROLE, CAMERA_ROLE = "flowmdm_role", "render_camera"
 EEVEE = "BLENDER_EEVEE" if bpy.app.version >= (5, 0, 0) else "BLENDER_EEVEE_NEXT"
 ENGINES = {"WORKBENCH": "BLENDER_WORKBENCH", "EEVEE": EEVEE, "CYCLES": "CYCLES"}
 FRAME_MARGIN = 1.15  # distance factor: room around the outermost points
@@ -39,9 +40,8 @@ def motion_points(scene: bpy.types.Scene) -> tuple[np.ndarray, np.ndarray | None
     frames, with the top of the head; else the corners of every mesh), and the armature's joints
     [K,J,3] when there is one."""
     points, joints = [], None
-    collection = bpy.data.collections.get(COLLECTION)
-    if collection is not None:
-        for ob in collection.objects:
+    for ob in scene.objects:  # the trajectory tubes, known by the jerk colour attribute they carry
+        if ob.type == "MESH" and ATTRIBUTE in ob.data.attributes:
             mw = np.array(ob.matrix_world)
             co = np.empty(3 * len(ob.data.vertices))
             ob.data.vertices.foreach_get("co", co)
@@ -72,12 +72,13 @@ def facing(joints: np.ndarray | None) -> np.ndarray:
 
 def ensure_camera(scene: bpy.types.Scene, resolution) -> bpy.types.Object:
     """The scene camera; if there is none (or it is ours), place ours to frame the whole motion from a
-    3/4 front view of the character."""
-    if scene.camera is not None and scene.camera.name != CAMERA_NAME:
+    3/4 front view of the character. Ours is the camera carrying our tag, whatever its name."""
+    if scene.camera is not None and scene.camera.get(ROLE) != CAMERA_ROLE:
         return scene.camera
-    camera = bpy.data.objects.get(CAMERA_NAME)
+    camera = next((ob for ob in scene.objects if ob.get(ROLE) == CAMERA_ROLE), None)
     if camera is None:
         camera = bpy.data.objects.new(CAMERA_NAME, bpy.data.cameras.new(CAMERA_NAME))
+        camera[ROLE] = CAMERA_ROLE
         scene.collection.objects.link(camera)
     points, joints = motion_points(scene)
     aim_camera(camera, points, joints, resolution)

@@ -169,3 +169,20 @@ def test_contact_sheet_tiles_follow_the_body_are_labelled_and_the_scene_is_left_
         "2. turn around and wave the right hand · frame 79"
     with pytest.raises(ValueError, match="1 or 2"):
         contact_sheet.sheet_frames(strips, 3)
+
+
+def test_a_users_object_named_like_ours_is_never_taken_for_our_camera(scene):
+    apply.apply_motion(scene, synthetic_motion(frames=30), seed=0)
+    users = bpy.data.objects.new(render.CAMERA_NAME, bpy.data.cameras.new("users"))
+    scene.collection.objects.link(users)
+    users.location = (1.0, 2.0, 3.0)
+    render.prepare(scene, "WORKBENCH", (64, 36))
+    ours = scene.camera
+    assert ours != users and ours.get(render.ROLE) == render.CAMERA_ROLE
+    assert tuple(users.location) == (1.0, 2.0, 3.0)
+    scene.camera = users  # the user's choice of camera is kept, whatever its name
+    render.prepare(scene, "WORKBENCH", (64, 36))
+    assert scene.camera == users and tuple(users.location) == (1.0, 2.0, 3.0)
+    scene.camera = ours
+    render.prepare(scene, "WORKBENCH", (64, 36))  # ours again: re-aimed, not duplicated
+    assert scene.camera == ours and sum(ob.get(render.ROLE) == render.CAMERA_ROLE for ob in scene.objects) == 1
