@@ -78,27 +78,33 @@ def _holder(lock: Path) -> int | None:
     return int(text) if text.isdigit() else None
 
 
+def _create(lock: Path) -> bool:
+    """Make the lock file holding this pid, atomically; False if it exists (O_EXCL: also a dangling link)."""
+    try:
+        fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+    except FileExistsError:
+        return False
+    with os.fdopen(fd, "w") as handle:
+        handle.write(f"{os.getpid()}\n")
+    return True
+
+
 def acquire(output: Path) -> Path:
     """Create the output's lock file or raise OutputTaken; a lock left by a dead process is taken over."""
     lock = lock_path(output)
     lock.parent.mkdir(parents=True, exist_ok=True)
-    for attempt in range(2):
-        try:
-            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
-        except FileExistsError:
-            holder = _holder(lock)
-            alive = model_core.pid_alive
-            if attempt == 0 and holder is not None and not alive(holder):
-                log().info(f"removing a stale lock {lock} (process {holder} is gone)")
-                lock.unlink(missing_ok=True)
-                continue
-            who = f"process {holder}" if holder is not None else "another process"
-            raise OutputTaken(f"output taken: {output} is being written by {who} (lock {lock.name}; "
-                              f"delete it only if no other batch runs)") from None
-        with os.fdopen(fd, "w") as handle:
-            handle.write(f"{os.getpid()}\n")
+    if _create(lock):
         return lock
-    raise AssertionError("unreachable")
+    holder = _holder(lock)
+    if holder is not None and not model_core.pid_alive(holder):
+        log().info(f"removing a stale lock {lock} (process {holder} is gone)")
+        lock.unlink(missing_ok=True)
+        if _create(lock):  # a second process racing for the same stale lock finds it taken here
+            return lock
+        holder = _holder(lock)
+    who = f"process {holder}" if holder is not None else "another process"
+    raise OutputTaken(f"output taken: {output} is being written by {who} (lock {lock.name}; "
+                      f"delete it only if no other batch runs)")
 
 
 @contextlib.contextmanager

@@ -203,6 +203,7 @@ def test_the_torchscript_reader_refuses_anything_but_tensors(tmp_path):
         ClipTextEncoder(path).load()
 
 
+@pytest.mark.filterwarnings("ignore:`torch.jit:DeprecationWarning")
 def test_the_torchscript_reader_gives_what_jit_load_gives(tmp_path):
     """Same names, dtypes and values as `torch.jit.load(...).state_dict()` (strided views included)."""
     from model_core.text.torchscript_weights import read_torchscript_tensors
