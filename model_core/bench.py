@@ -21,11 +21,11 @@ from pathlib import Path
 
 import torch
 
-from .composition import chain_schedule
+from .diffusion import chain_schedule
 from .config import FlowMDMConfig
 from .denoiser import FlowMDM
 from .precision import resolve_precision
-from .sampler import guided_x0, uses_absolute
+from .guidance import guided_x0, uses_absolute
 
 SCENARIOS = Path(__file__).resolve().parent / "data" / "scenarios"
 NAIVE_TIMED_ONCE_ABOVE = 4000  # frames

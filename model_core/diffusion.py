@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import torch
 
@@ -37,9 +38,11 @@ class Schedule:
     """Everything a sampling step needs, indexed by the (respaced) step index i.
 
     `timesteps[i]` is the original timestep of step i (identity for the full chain); the network
-    and the BPE switch receive it. Index 0 is the last, noise-free step.
+    and the BPE switch receive it. Index 0 is the last, noise-free step. `num_timesteps` is the
+    length of the chain the network was trained on (the BPE switch is a fraction of it).
     """
 
+    num_timesteps: int  # training chain length T (1000 for the official models)
     timesteps: torch.Tensor  # long [N]
     betas: torch.Tensor  # float64 [N]
     alphas_cumprod: torch.Tensor  # ᾱ_i
@@ -54,17 +57,24 @@ class Schedule:
         return len(self.betas)
 
 
-def schedule_from_betas(betas: torch.Tensor, timesteps: torch.Tensor | None = None) -> Schedule:
-    """The DDPM posterior q(x_{t−1} | x_t, x0) coefficients for a β sequence (guided-diffusion)."""
+def schedule_from_betas(betas: torch.Tensor, timesteps: torch.Tensor | None = None,
+                        num_timesteps: int | None = None) -> Schedule:
+    """The DDPM posterior q(x_{t−1} | x_t, x0) coefficients for a β sequence (guided-diffusion).
+
+    Without `timesteps` the β sequence is the full training chain (num_timesteps = len(betas)).
+    """
     betas = betas.to(torch.float64)
     if timesteps is None:
         timesteps = torch.arange(len(betas))
+    if num_timesteps is None:
+        num_timesteps = len(betas)
     alphas = 1.0 - betas
     alphas_cumprod = torch.cumprod(alphas, dim=0)
     alphas_cumprod_prev = torch.cat([torch.ones(1, dtype=torch.float64), alphas_cumprod[:-1]])
     posterior_variance = betas * (1.0 - alphas_cumprod_prev) / (1.0 - alphas_cumprod)
     log_variance_clipped = torch.log(torch.cat([posterior_variance[1:2], posterior_variance[1:]]))
     return Schedule(
+        num_timesteps=int(num_timesteps),
         timesteps=timesteps.to(torch.long),
         betas=betas,
         alphas_cumprod=alphas_cumprod,
@@ -115,13 +125,26 @@ def respace(alphas_cumprod: torch.Tensor, spec: int | str) -> Schedule:
         if t in kept_set:
             betas.append(1.0 - alpha_bar / last)
             last = alpha_bar
-    return schedule_from_betas(torch.tensor(betas, dtype=torch.float64), torch.tensor(kept))
+    return schedule_from_betas(torch.tensor(betas, dtype=torch.float64), torch.tensor(kept),
+                               num_timesteps=len(alphas_cumprod))
 
 
 def official_schedule(spec: int | str = 1000, num_timesteps: int = 1000) -> Schedule:
     """The cosine chain the official model was trained on, respaced to `spec` steps."""
     full = schedule_from_betas(cosine_betas(num_timesteps))
     return respace(full.alphas_cumprod, spec)
+
+
+@lru_cache(maxsize=16)
+def chain_schedule(steps: int, sampler: str, num_timesteps: int = 1000) -> Schedule:
+    """The chain a sampler runs: DDIM takes guided-diffusion's strided "ddimN" grid when one exists,
+    otherwise (and for DDPM) N evenly spaced steps."""
+    if sampler == "ddim":
+        try:
+            return official_schedule(f"ddim{steps}", num_timesteps)
+        except ValueError:
+            pass
+    return official_schedule(steps, num_timesteps)
 
 
 def _coef(values: torch.Tensor, index: int, like: torch.Tensor) -> torch.Tensor:

@@ -3,7 +3,8 @@ import threading
 import pytest
 import torch
 
-from model_core import diffusion, sampler
+from model_core import diffusion, guidance, sampler
+from model_core.guidance import GuidedDenoiser
 
 
 class RecordingDenoiser:
@@ -27,8 +28,16 @@ def _inputs(frames=(4, 3), feature_dim=5):
     return x_T, features, lengths
 
 
+def _run(model, x_T, schedule, features, lengths, scale, fraction, method="ddpm", generator=None,
+         callback=None, cancel=None, autocast=None):
+    kwargs = {} if autocast is None else {"autocast": autocast}
+    denoise = GuidedDenoiser(model, features, lengths, scale, fraction, schedule.num_timesteps, **kwargs)
+    denoise = sampler.cancellable(denoise, cancel, schedule.num_steps)
+    return sampler.sampler_named(method)(denoise, x_T, schedule, generator=generator, callback=callback)
+
+
 def _absolute_steps(schedule, fraction):
-    return [sampler.uses_absolute(int(t), fraction) for t in reversed(schedule.timesteps.tolist())]
+    return [guidance.uses_absolute(int(t), fraction) for t in reversed(schedule.timesteps.tolist())]
 
 
 def test_bpe_switch_babel_at_1000_steps_gives_124_absolute_steps_first():
@@ -38,7 +47,7 @@ def test_bpe_switch_babel_at_1000_steps_gives_124_absolute_steps_first():
 
 def test_bpe_switch_humanml_follows_the_official_rule():
     # s = 60: t = 941 is absolute, t = 940 is relative (spec §2.8)
-    assert sampler.uses_absolute(941, 0.06) and not sampler.uses_absolute(940, 0.06)
+    assert guidance.uses_absolute(941, 0.06) and not guidance.uses_absolute(940, 0.06)
     assert sum(_absolute_steps(diffusion.official_schedule(1000), 0.06)) == 59
 
 
@@ -55,15 +64,14 @@ def test_bpe_fraction_extremes_and_range():
     assert not any(_absolute_steps(diffusion.official_schedule(50), 0.0))
     assert all(_absolute_steps(diffusion.official_schedule(50), 1.0))
     with pytest.raises(ValueError, match="bpe_fraction"):
-        sampler.uses_absolute(10, 1.5)
+        guidance.uses_absolute(10, 1.5)
 
 
 def test_the_network_sees_original_timesteps_and_the_step_mode():
     model = RecordingDenoiser()
     x_T, features, lengths = _inputs()
     schedule = diffusion.official_schedule(50)
-    sampler.sample(model, x_T, schedule, features, lengths, guidance=1.0, bpe_fraction=0.125,
-                   generator=torch.Generator().manual_seed(1))
+    _run(model, x_T, schedule, features, lengths, 1.0, 0.125, generator=torch.Generator().manual_seed(1))
     assert [c["t"][0] for c in model.calls] == list(reversed(schedule.timesteps.tolist()))
     assert [c["absolute"] for c in model.calls] == [True] * 7 + [False] * 43
 
@@ -72,7 +80,7 @@ def test_guidance_batches_cond_and_uncond_in_one_forward():
     model = RecordingDenoiser()
     x_T, features, lengths = _inputs()
     x_t, t = x_T, torch.tensor([500])
-    guided = sampler.guided_x0(model, x_t, t, features, lengths, 2.5, absolute=False)
+    guided = guidance.guided_x0(model, x_t, t, features, lengths, 2.5, absolute=False)
     assert len(model.calls) == 1 and model.calls[0]["batch"] == 2
     assert torch.equal(model.calls[0]["features"][0], features[0])
     assert torch.equal(model.calls[0]["features"][1], torch.zeros_like(features[0]))
@@ -85,7 +93,7 @@ def test_guidance_batches_cond_and_uncond_in_one_forward():
 def test_guidance_one_and_zero_use_a_single_pass(scale, zero_features):
     model = RecordingDenoiser()
     x_T, features, lengths = _inputs()
-    sampler.guided_x0(model, x_T, torch.tensor([10]), features, lengths, scale, absolute=True)
+    guidance.guided_x0(model, x_T, torch.tensor([10]), features, lengths, scale, absolute=True)
     assert len(model.calls) == 1 and model.calls[0]["batch"] == 1
     assert bool((model.calls[0]["features"] == 0).all()) == zero_features
 
@@ -96,8 +104,8 @@ def test_sampling_is_deterministic_per_seed(method):
     schedule = diffusion.official_schedule(20)
 
     def run(seed):
-        return sampler.sample(RecordingDenoiser(), x_T, schedule, features, lengths, 1.5, 0.125,
-                              method=method, generator=torch.Generator().manual_seed(seed))
+        return _run(RecordingDenoiser(), x_T, schedule, features, lengths, 1.5, 0.125,
+                    method=method, generator=torch.Generator().manual_seed(seed))
 
     assert torch.equal(run(7), run(7))
     assert torch.isfinite(run(7)).all()
@@ -110,9 +118,8 @@ def test_sampling_is_deterministic_per_seed(method):
 def test_progress_is_called_once_per_step():
     x_T, features, lengths = _inputs()
     seen = []
-    sampler.sample(RecordingDenoiser(), x_T, diffusion.official_schedule(12), features, lengths, 1.5,
-                   0.125, generator=torch.Generator().manual_seed(0),
-                   progress=lambda step, total: seen.append((step, total)))
+    _run(RecordingDenoiser(), x_T, diffusion.official_schedule(12), features, lengths, 1.5, 0.125,
+         generator=torch.Generator().manual_seed(0), callback=lambda step, total: seen.append((step, total)))
     assert seen == [(i, 12) for i in range(1, 13)]
 
 
@@ -125,16 +132,14 @@ def test_cancel_stops_between_steps():
             token.set()
 
     with pytest.raises(sampler.Cancelled, match="3 of 10"):
-        sampler.sample(model, x_T, diffusion.official_schedule(10), features, lengths, 1.5, 0.125,
-                       generator=torch.Generator().manual_seed(0), progress=progress, cancel=token)
+        _run(model, x_T, diffusion.official_schedule(10), features, lengths, 1.5, 0.125,
+             generator=torch.Generator().manual_seed(0), callback=progress, cancel=token)
     assert len(model.calls) == 3
 
 
 def test_unknown_sampler_name_is_rejected():
-    x_T, features, lengths = _inputs()
     with pytest.raises(ValueError, match="'ddpm' or 'ddim'"):
-        sampler.sample(RecordingDenoiser(), x_T, diffusion.official_schedule(5), features, lengths,
-                       1.0, 0.1, method="euler")
+        sampler.sampler_named("euler")
 
 
 CPUINFO_AMX = "processor : 0\nflags\t\t: fpu sse avx512f amx_bf16 amx_tile\n"
@@ -166,6 +171,28 @@ def test_bf16_autocast_runs_the_network_in_bf16_and_keeps_the_chain_fp32():
 
     x_T, features, lengths = _inputs()
     precision = resolve_precision("bf16", "cpu")
-    x0 = sampler.sample(LinearDenoiser(), x_T, diffusion.official_schedule(3), features, lengths, 1.0,
-                        0.1, generator=torch.Generator().manual_seed(0), autocast=precision.autocast)
+    x0 = _run(LinearDenoiser(), x_T, diffusion.official_schedule(3), features, lengths, 1.0, 0.1,
+              generator=torch.Generator().manual_seed(0), autocast=precision.autocast)
     assert seen == [torch.bfloat16] * 3 and x0.dtype == torch.float32
+
+
+def test_the_schedule_carries_its_training_length():
+    assert diffusion.official_schedule(50).num_timesteps == 1000
+    assert diffusion.chain_schedule(10, "ddim", 500).num_timesteps == 500
+    assert diffusion.chain_schedule(10, "ddim", 500).num_steps == 10
+
+
+def test_samplers_are_pure_functions_of_denoise_x_and_schedule():
+    """Same (denoise, x_T, schedule, seed) → same sample; the denoiser sees only (x_t, t)."""
+    seen = []
+
+    def denoise(x_t, t):
+        seen.append(t)
+        return 0.9 * x_t
+
+    x_T = torch.randn(1, 6, 3, generator=torch.Generator().manual_seed(0))
+    schedule = diffusion.official_schedule(8)
+    a = sampler.sample_ddpm(denoise, x_T, schedule, generator=torch.Generator().manual_seed(5))
+    b = sampler.sample_ddpm(denoise, x_T, schedule, generator=torch.Generator().manual_seed(5))
+    assert torch.equal(a, b)
+    assert seen[:8] == list(reversed(schedule.timesteps.tolist()))
