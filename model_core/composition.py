@@ -1,28 +1,35 @@
 """compose(): a list of (text, frames) segments → one seamless Motion, the way FlowMDM does it.
 
-All segments are packed end to end into ONE sequence and denoised jointly (spec §3.4); the
-transitions live at the segment boundaries. Everything a caller can get wrong is checked here,
-before any tensor work, so mistakes surface as one clear message.
+All segments are packed end to end into ONE sequence and denoised jointly (the official
+`sample/generate.py` flow); the transitions live at the segment boundaries. Everything a caller can
+get wrong is checked here, before any tensor work, so mistakes surface as one clear message.
+`denoise_frames` is the one sampling entry, shared with editing.py (which adds known frames).
 """
 from __future__ import annotations
 
+import json
 import numbers
 import warnings
-from dataclasses import dataclass
-from functools import lru_cache
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 import torch
 
-from . import diffusion
+from . import paths as path_constraints
 from .codecs import HumanMLCodec, to_z_up
-from .precision import resolve_precision
-from .sampler import Cancelled, CancelToken, sample
+from .diffusion import chain_schedule
+from .guidance import GuidedDenoiser
+from .identity import model_fingerprint
+from .inpainting import blend_known, inpainted
+from .precision import Precision, resolve_precision
+from .sampler import Cancelled, CancelToken, cancellable, sampler_named
 from .skeleton import Skeleton, default_skeleton, forward_kinematics, inverse_kinematics
 
-__all__ = ["Cancelled", "Motion", "compose", "resolve_device", "validate_segments"]
+__all__ = ["Cancelled", "Motion", "SamplingOptions", "compose", "resolve_device", "validate_segments"]
+
+Path2D = list  # [[x, y], ...] metres, or None for a segment without a path
 
 
 @dataclass
@@ -38,13 +45,16 @@ class Motion:
     texts: list[str]
     boundaries: list[int]  # frame where each segment after the first starts
     dataset: str
+    model_id: str = ""  # model_fingerprint of the network that made it ("" in files from before it)
+    paths: list = field(default_factory=list)  # per segment: [[x, y], ...] or None ([] = no paths)
 
     def save_npz(self, path: str | Path) -> None:
         arrays = dict(features=self.features, joints=self.joints, fps=np.float64(self.fps),
                       lengths=np.asarray(self.lengths, dtype=np.int64),
                       texts=np.asarray(self.texts, dtype=np.str_),
                       boundaries=np.asarray(self.boundaries, dtype=np.int64),
-                      dataset=np.asarray(self.dataset))
+                      dataset=np.asarray(self.dataset), model_id=np.asarray(self.model_id),
+                      paths=np.asarray(json.dumps(self.paths)))
         if self.rotations is not None and self.translation is not None:
             arrays.update(rotations=self.rotations, translation=self.translation)
         with open(path, "wb") as handle:  # keep the exact name (np.savez appends .npz otherwise)
@@ -59,7 +69,13 @@ class Motion:
                        translation=data["translation"] if has_rotations else None,
                        fps=float(data["fps"]), lengths=[int(x) for x in data["lengths"]],
                        texts=[str(x) for x in data["texts"]],
-                       boundaries=[int(x) for x in data["boundaries"]], dataset=str(data["dataset"]))
+                       boundaries=[int(x) for x in data["boundaries"]], dataset=str(data["dataset"]),
+                       model_id=str(data["model_id"]) if "model_id" in data else "",
+                       paths=json.loads(str(data["paths"])) if "paths" in data else [])
+
+    def segment_paths(self) -> list:
+        """One entry per segment (None where the segment had no path)."""
+        return list(self.paths) if self.paths else [None] * len(self.lengths)
 
 
 def validate_segments(segments, config) -> tuple[list[str], list[int]]:
@@ -122,17 +138,6 @@ def resolve_device(device: str | torch.device) -> torch.device:
     return resolved
 
 
-@lru_cache(maxsize=16)
-def chain_schedule(steps: int, sampler: str, num_timesteps: int) -> diffusion.Schedule:
-    """DDIM uses guided-diffusion's strided "ddimN" grid when one exists, else even spacing."""
-    if sampler == "ddim":
-        try:
-            return diffusion.official_schedule(f"ddim{steps}", num_timesteps)
-        except ValueError:
-            pass
-    return diffusion.official_schedule(steps, num_timesteps)
-
-
 def _encode_texts(model, texts: list[str], device: torch.device) -> torch.Tensor:
     """[1, S, clip_dim]; the encoders' `encode` runs without gradients and encodes each distinct text once."""
     if model.text_encoder is None:
@@ -157,11 +162,138 @@ def _model_device(model) -> torch.device:
     return parameter.device if parameter is not None else torch.device("cpu")
 
 
+@dataclass(frozen=True)
+class SamplingOptions:
+    """Validated sampling settings: what compose() and the editing functions share."""
+
+    steps: int
+    guidance: float
+    bpe_fraction: float
+    seed: int
+    device: torch.device
+    precision: Precision
+    sampler: str
+
+    @classmethod
+    def checked(cls, config, steps, guidance, bpe_fraction, seed, device, precision, sampler) -> "SamplingOptions":
+        """The caller's values, or ValueError naming the one that cannot be used."""
+        if sampler not in ("ddpm", "ddim"):
+            raise ValueError(f"sampler must be 'ddpm' or 'ddim', got {sampler!r}")
+        if isinstance(steps, bool) or not isinstance(steps, numbers.Integral) \
+                or not 1 <= steps <= config.diffusion_steps:
+            raise ValueError(f"steps must be a whole number from 1 to {config.diffusion_steps}, got {steps!r}")
+        guidance = config.guidance if guidance is None else float(guidance)
+        if config.cond_mask_prob == 0 and guidance != 1.0:
+            warnings.warn("this model was trained without text dropout, so guidance is fixed at 1", stacklevel=3)
+            guidance = 1.0
+        bpe_fraction = config.bpe_fraction if bpe_fraction is None else float(bpe_fraction)
+        if not 0.0 <= bpe_fraction <= 1.0:
+            raise ValueError(f"bpe_fraction must be between 0 and 1, got {bpe_fraction}")
+        if isinstance(seed, bool) or not isinstance(seed, numbers.Integral):
+            raise ValueError(f"seed must be a whole number, got {seed!r}")
+        device = resolve_device(device)
+        return cls(int(steps), guidance, bpe_fraction, int(seed), device, resolve_precision(precision, device),
+                   sampler)
+
+
+def denoise_frames(model, options: SamplingOptions, text_features: torch.Tensor, lengths: list[int],
+                   generator: torch.Generator, known: torch.Tensor | None = None,
+                   weight: torch.Tensor | None = None, project=None,
+                   callback=None, cancel: CancelToken | None = None) -> torch.Tensor:
+    """One FlowMDM chain over segments `lengths` (text_features [1, S, clip]) → features [T, J] (CPU).
+
+    With `known` / `weight` [T, J] the x0 prediction is overwritten where weight is 1 (blended where
+    it lies in (0, 1)) at every step, and the result holds `known` exactly there.
+    """
+    config, device = model.config, options.device
+    if _model_device(model) != device:
+        model.to(device)
+    schedule = chain_schedule(options.steps, options.sampler, config.diffusion_steps)
+    x_T = torch.randn((1, sum(lengths), config.feature_dim), generator=generator).to(device)
+    denoise = GuidedDenoiser(model, text_features, torch.tensor([lengths], device=device), options.guidance,
+                             options.bpe_fraction, schedule.num_timesteps, options.precision.autocast)
+    if known is not None:
+        known, weight = known.to(device)[None], weight.to(device)[None]
+        denoise = inpainted(denoise, known, weight, project)
+    denoise = cancellable(denoise, cancel, schedule.num_steps)
+    was_training = model.training
+    model.eval()
+    try:
+        x0 = sampler_named(options.sampler)(denoise, x_T, schedule, generator=generator, callback=callback)
+    finally:
+        model.train(was_training)
+    if known is not None:  # the last step's posterior mean is x̂0 up to rounding: make it exact
+        x0 = blend_known(x0, known, (weight == 1) if weight.dtype != torch.bool else weight)
+    return x0[0].float().cpu()
+
+
+def path_known(model, lengths: list[int], paths: list, heading: bool = False,
+               heading_before: torch.Tensor | None = None):
+    """Known features, weights [T, J] and the per-step projection for the segments' paths (None
+    entries have none); (None, None, None) when no segment has a path."""
+    if not any(p is not None for p in paths):
+        return None, None, None
+    config, codec = model.config, model.codec
+    total = sum(lengths)
+    known = torch.zeros(total, config.feature_dim)
+    weight = torch.zeros(total, config.feature_dim)
+    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]]).tolist()
+    constraints = [path_constraints.PathConstraint(path_constraints.validate_path(p, f"segment {i + 1} path"),
+                                                   int(starts[i]), int(lengths[i]))
+                   for i, p in enumerate(paths) if p is not None]
+    projections = []
+    for constraint in constraints:
+        if isinstance(codec, HumanMLCodec):
+            projection = path_constraints.humanml_path(codec, constraint, known, weight, heading_before)
+            if projection is not None:
+                projections.append(projection)
+        else:
+            path_constraints.babel_path(codec, constraint, known, weight)
+    if heading and not isinstance(codec, HumanMLCodec):
+        projections.append(path_constraints.babel_heading_projection(codec, constraints))
+    return known, weight, _chain(projections)
+
+
+def _chain(projections):
+    if not projections:
+        return None
+
+    def project(x0: torch.Tensor) -> torch.Tensor:
+        for projection in projections:
+            x0 = projection(x0)
+        return x0
+    return project
+
+
+def check_paths(paths, count: int) -> list:
+    """None → no paths; else one entry per segment, each None or a valid point list (as lists)."""
+    if paths is None:
+        return [None] * count
+    if isinstance(paths, (str, bytes)) or not hasattr(paths, "__len__") or len(paths) != count:
+        raise ValueError(f"paths must list one entry per segment ({count}), None where a segment has none")
+    return [None if p is None else path_constraints.validate_path(p, f"segment {i + 1} path").tolist()
+            for i, p in enumerate(paths)]
+
+
+def motion_from_features(model, features: torch.Tensor, texts: list[str], lengths: list[int],
+                         skeleton: Skeleton | None = None, paths: list | None = None) -> Motion:
+    """Decode features [T, J] of the model's codec into a Motion."""
+    with torch.no_grad():
+        joints, rotations, translation = _decode(model, features, skeleton)
+    return Motion(features=features.numpy(), joints=joints.float().numpy(),
+                  rotations=rotations.float().numpy(), translation=translation.float().numpy(),
+                  fps=float(model.config.fps), lengths=list(lengths), texts=list(texts),
+                  boundaries=np.cumsum(lengths)[:-1].tolist(), dataset=model.config.dataset,
+                  model_id=model_fingerprint(model),
+                  paths=list(paths) if paths and any(p is not None for p in paths) else [])
+
+
 def compose(model, segments, steps: int = 50, guidance: float | None = None,
             bpe_fraction: float | None = None, seed: int = 0, device: str | torch.device = "cpu",
             precision: str = "auto", sampler: str = "ddpm",
             progress: Callable[[int, int], None] | None = None, cancel: CancelToken | None = None,
-            skeleton: Skeleton | None = None) -> Motion:
+            skeleton: Skeleton | None = None, paths: list | None = None,
+            path_heading: bool = False) -> Motion:
     """Generate one motion for `segments` [(text, frames), ...] in the model's frames and fps.
 
     guidance / bpe_fraction default to the model's (Babel 1.5 / 0.125, HumanML3D 2.5 / 0.06).
@@ -169,45 +301,16 @@ def compose(model, segments, steps: int = 50, guidance: float | None = None,
     `progress(step, total)` runs after every step; `cancel.is_set()` is checked between steps and
     raises Cancelled. `skeleton` sets the bone lengths of the output joints/rotations. A model on
     another device is moved to `device` (load it there with load_model to avoid the copy).
+    `paths` (one per segment, None where none) makes the root follow [[x, y], ...] metres (see
+    paths.py); `path_heading` also turns a Babel body to the path's tangent.
     """
     config = model.config
     texts, lengths = validate_segments(segments, config)
-    if sampler not in ("ddpm", "ddim"):
-        raise ValueError(f"sampler must be 'ddpm' or 'ddim', got {sampler!r}")
-    if isinstance(steps, bool) or not isinstance(steps, numbers.Integral) \
-            or not 1 <= steps <= config.diffusion_steps:
-        raise ValueError(f"steps must be a whole number from 1 to {config.diffusion_steps}, got {steps!r}")
-    guidance = config.guidance if guidance is None else float(guidance)
-    if config.cond_mask_prob == 0 and guidance != 1.0:
-        warnings.warn("this model was trained without text dropout, so guidance is fixed at 1", stacklevel=2)
-        guidance = 1.0
-    bpe_fraction = config.bpe_fraction if bpe_fraction is None else float(bpe_fraction)
-    if not 0.0 <= bpe_fraction <= 1.0:
-        raise ValueError(f"bpe_fraction must be between 0 and 1, got {bpe_fraction}")
-    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral):
-        raise ValueError(f"seed must be a whole number, got {seed!r}")
-    device = resolve_device(device)
-    numeric = resolve_precision(precision, device)
-
-    if _model_device(model) != device:
-        model.to(device)
-    text_features = _encode_texts(model, texts, device)
-    generator = torch.Generator().manual_seed(int(seed))
-    x_T = torch.randn((1, sum(lengths), config.feature_dim), generator=generator).to(device)
-    was_training = model.training
-    model.eval()
-    try:
-        x0 = sample(model, x_T, chain_schedule(int(steps), sampler, config.diffusion_steps), text_features,
-                    torch.tensor([lengths], device=device), guidance, bpe_fraction, method=sampler,
-                    num_timesteps=config.diffusion_steps, generator=generator, progress=progress,
-                    cancel=cancel, autocast=numeric.autocast)
-    finally:
-        model.train(was_training)
-
-    features = x0[0].float().cpu()
-    with torch.no_grad():
-        joints, rotations, translation = _decode(model, features, skeleton)
-    return Motion(features=features.numpy(), joints=joints.float().numpy(),
-                  rotations=rotations.float().numpy(), translation=translation.float().numpy(),
-                  fps=float(config.fps), lengths=lengths, texts=texts,
-                  boundaries=np.cumsum(lengths)[:-1].tolist(), dataset=config.dataset)
+    options = SamplingOptions.checked(config, steps, guidance, bpe_fraction, seed, device, precision, sampler)
+    paths = check_paths(paths, len(lengths))
+    text_features = _encode_texts(model, texts, options.device)
+    known, weight, project = path_known(model, lengths, paths, path_heading)
+    generator = torch.Generator().manual_seed(options.seed)
+    features = denoise_frames(model, options, text_features, lengths, generator, known, weight, project,
+                              callback=progress, cancel=cancel)
+    return motion_from_features(model, features, texts, lengths, skeleton, paths)

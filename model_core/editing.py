@@ -1,0 +1,310 @@
+"""Edit a composition: regenerate some strips, keep the rest, at a cost local to the edit.
+
+A previous Motion (its normalised features) and a new timeline give, per new strip, either the
+frames it keeps from the previous result or "regenerate". The kept frames become known features for
+the inpainting denoiser (inpainting.py), and only a window around each edit is denoised: the edit,
+a blend margin, and enough kept context on each side for the relative attention horizon to see.
+
+What happens to the root of the kept strips after an edit follows from the codec, because kept
+frames are copied feature for feature:
+- Babel 135-D stores frame-to-frame xy steps and the absolute root orientation in one canonical
+  frame: later strips keep their joint rotations and orientation exactly and their path shifts by a
+  constant (it continues from wherever the edited strip ends).
+- HumanML3D 263-D stores yaw and linear velocities in the body's heading frame: later strips keep
+  their local motion and turn with the edit (their path rotates about the edit's end).
+"""
+from __future__ import annotations
+
+import difflib
+import zlib
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+import torch
+
+from .composition import (Motion, SamplingOptions, _encode_texts, check_paths, denoise_frames,
+                          motion_from_features, path_known, validate_segments)
+from .identity import model_fingerprint
+from .sampler import CancelToken
+from .skeleton import Skeleton
+
+# Chosen by measurement (README, "Editing"): kept frames beside an edit that are regenerated with it,
+# as a ramp from the edit (weight 0) to the kept motion (weight 1), and the kept context denoised
+# with the window on each side (in relative-horizon units of the model).
+BLEND_SECONDS = 0.25
+CONTEXT_HORIZONS = 1.0
+
+
+class EditError(ValueError):
+    """An edit that cannot be made, with a message naming the problem and the fix."""
+
+
+@dataclass(frozen=True)
+class EditPlan:
+    """Per new strip: the first frame of its motion in the previous result, or None (regenerate)."""
+
+    sources: tuple[int | None, ...]
+
+    @property
+    def kept(self) -> list[int]:
+        return [i for i, source in enumerate(self.sources) if source is not None]
+
+    @property
+    def regenerated(self) -> list[int]:
+        return [i for i, source in enumerate(self.sources) if source is None]
+
+
+def check_previous(model, previous: Motion) -> None:
+    """The previous result must come from this model (same fingerprint, fps and features)."""
+    config = model.config
+    if previous.features is None or np.size(previous.features) == 0:
+        raise EditError("the previous result holds no features to keep; compose it again with this version")
+    if previous.features.ndim != 2 or previous.features.shape[1] != config.feature_dim:
+        raise EditError(f"the previous result has {previous.features.shape[-1]}-D features but this model uses "
+                        f"{config.feature_dim}-D ({config.dataset}); edit it with the model that made it")
+    if abs(previous.fps - config.fps) > 1e-6 or previous.dataset != config.dataset:
+        raise EditError(f"the previous result is {previous.dataset} at {previous.fps:g} fps but this model is "
+                        f"{config.dataset} at {config.fps:g} fps; edit it with the model that made it")
+    if previous.model_id and previous.model_id != model_fingerprint(model):
+        raise EditError(f"the previous result was made by another model (fingerprint {previous.model_id}, this "
+                        f"one is {model_fingerprint(model)}); load the checkpoint that made it")
+    if sum(previous.lengths) != len(previous.features):
+        raise EditError(f"the previous result is inconsistent: its lengths sum to {sum(previous.lengths)} frames "
+                        f"but it holds {len(previous.features)}")
+
+
+def plan_edit(previous: Motion, segments, regenerate=(), paths=None) -> EditPlan:
+    """Which strips of the new timeline keep their previous motion.
+
+    A strip is kept when its text, length (and path) equal the previous strip at the same position;
+    when strips were inserted or removed (the counts differ), strips are matched in order by
+    sequence alignment instead, so strips after an insertion keep their motion too. Strips listed in
+    `regenerate` (0-based, new timeline) are regenerated whatever they match.
+    """
+    new = [(text, int(frames)) for text, frames in segments]
+    new_paths = [None] * len(new) if paths is None else list(paths)
+    old = list(zip(previous.texts, previous.lengths))
+    old_paths = previous.segment_paths()
+    forced = _checked_indices(regenerate, len(new))
+    old_keys = [(t, n, _path_key(p)) for (t, n), p in zip(old, old_paths)]
+    new_keys = [(t, n, _path_key(p)) for (t, n), p in zip(new, new_paths)]
+    starts = np.concatenate([[0], np.cumsum(previous.lengths)[:-1]]).astype(int).tolist()
+    sources: list[int | None] = [None] * len(new)
+    if len(old) == len(new):
+        for i, (a, b) in enumerate(zip(old_keys, new_keys)):
+            if a == b:
+                sources[i] = starts[i]
+    else:
+        matcher = difflib.SequenceMatcher(a=old_keys, b=new_keys, autojunk=False)
+        for block in matcher.get_matching_blocks():
+            for k in range(block.size):
+                sources[block.b + k] = starts[block.a + k]
+    for i in forced:
+        sources[i] = None
+    return EditPlan(tuple(sources))
+
+
+def _path_key(path) -> tuple | None:
+    return None if path is None else tuple(tuple(round(float(v), 6) for v in point) for point in path)
+
+
+def _checked_indices(indices, count: int) -> list[int]:
+    checked = []
+    for index in indices:
+        if isinstance(index, bool) or not isinstance(index, (int, np.integer)):
+            raise EditError(f"strip index {index!r} is not a whole number; give 0-based strip indices")
+        if not 0 <= index < count:
+            raise EditError(f"strip index {index} is out of range: the timeline has {count} strips "
+                            f"(0 to {count - 1})")
+        checked.append(int(index))
+    return sorted(set(checked))
+
+
+def edit_weights(lengths: list[int], sources, blend: int, feature_dim: int) -> torch.Tensor:
+    """Per frame: 1 where the previous motion is kept exactly, 0 in regenerated strips, and a ramp
+    over the `blend` kept frames on each side of an edit (so the two meet smoothly) [T, J]."""
+    kept = np.concatenate([np.full(n, source is not None) for n, source in zip(lengths, sources)])
+    distance = np.full(len(kept), np.inf)
+    edited = np.flatnonzero(~kept)
+    if len(edited):
+        frames = np.arange(len(kept))
+        right = np.searchsorted(edited, frames)
+        left_gap = np.where(right > 0, frames - edited[np.maximum(right - 1, 0)], np.inf)
+        right_gap = np.where(right < len(edited), edited[np.minimum(right, len(edited) - 1)] - frames, np.inf)
+        distance = np.minimum(left_gap, right_gap)
+    weight = np.clip(distance / (blend + 1), 0.0, 1.0) if blend > 0 else (distance > 0).astype(float)
+    return torch.from_numpy(weight).float()[:, None].expand(-1, feature_dim).clone()
+
+
+def edit_windows(weight: torch.Tensor, context: int) -> list[tuple[int, int]]:
+    """Frame ranges [a, b) to denoise: every run of frames not kept exactly, widened by `context`
+    kept frames on each side; overlapping windows merge."""
+    free = (weight[:, 0] < 1).numpy()
+    windows: list[list[int]] = []
+    total = len(free)
+    for start, stop in _runs(free):
+        a, b = max(0, start - context), min(total, stop + context)
+        if windows and a <= windows[-1][1]:
+            windows[-1][1] = max(windows[-1][1], b)
+        else:
+            windows.append([a, b])
+    return [(a, b) for a, b in windows]
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    padded = np.concatenate([[False], mask, [False]]).astype(int)
+    edges = np.flatnonzero(np.diff(padded))
+    return list(zip(edges[::2].tolist(), edges[1::2].tolist()))
+
+
+def _window_segments(lengths: list[int], a: int, b: int) -> tuple[list[int], list[int]]:
+    """The strips that overlap [a, b): their indices and their frame counts inside the window."""
+    indices, counts, start = [], [], 0
+    for i, n in enumerate(lengths):
+        lo, hi = max(start, a), min(start + n, b)
+        if hi > lo:
+            indices.append(i)
+            counts.append(hi - lo)
+        start += n
+    return indices, counts
+
+
+def _window_seed(seed: int, strips: list[int], seeds) -> int:
+    """One seed per window, from the regenerated strips' own seeds when given (so re-rolling one
+    strip's seed changes only that strip's window)."""
+    values = [int(seeds[i]) for i in strips] if seeds is not None else [seed] + strips
+    return zlib.crc32(np.asarray(values, dtype=np.int64).tobytes()) & 0x7FFFFFFF
+
+
+def context_frames(config) -> int:
+    return int(round(CONTEXT_HORIZONS * config.rpe_horizon))
+
+
+def blend_frames(config) -> int:
+    return int(round(BLEND_SECONDS * config.fps))
+
+
+def regenerate(model, previous: Motion, segments, strips=(), steps: int = 50, guidance: float | None = None,
+               bpe_fraction: float | None = None, seed: int = 0, device: str | torch.device = "cpu",
+               precision: str = "auto", sampler: str = "ddpm",
+               progress: Callable[[int, int], None] | None = None, cancel: CancelToken | None = None,
+               skeleton: Skeleton | None = None, paths: list | None = None, path_heading: bool = False,
+               seeds: list[int] | None = None, blend: int | None = None,
+               context: int | None = None) -> Motion:
+    """The new timeline `segments`, keeping every strip of `previous` that did not change.
+
+    Changed, inserted and appended strips, and those listed in `strips` (0-based), are sampled
+    again; every other frame is copied from `previous` (exactly, beyond `blend` frames from an edit).
+    Only windows around the edits are denoised. `seeds` (one per strip) seeds each edit's window
+    from its strips' own seeds; otherwise `seed` does. `paths` as in compose(). The motion's `plan`
+    is in `plan_edit(previous, segments, strips, paths)`.
+    """
+    config = model.config
+    texts, lengths = validate_segments(segments, config)
+    options = SamplingOptions.checked(config, steps, guidance, bpe_fraction, seed, device, precision, sampler)
+    paths = check_paths(paths, len(lengths))
+    if seeds is not None and len(seeds) != len(lengths):
+        raise EditError(f"seeds must list one seed per strip ({len(lengths)}), got {len(seeds)}")
+    check_previous(model, previous)
+    plan = plan_edit(previous, list(zip(texts, lengths)), strips, paths)
+    return _sample_edit(model, options, previous, texts, lengths, plan.sources, paths, path_heading,
+                        seeds, blend, context, progress, cancel, skeleton)
+
+
+def continue_from(model, previous: Motion, segments, at_frame: int | None = None, steps: int = 50,
+                  guidance: float | None = None, bpe_fraction: float | None = None, seed: int = 0,
+                  device: str | torch.device = "cpu", precision: str = "auto", sampler: str = "ddpm",
+                  progress: Callable[[int, int], None] | None = None, cancel: CancelToken | None = None,
+                  skeleton: Skeleton | None = None, paths: list | None = None,
+                  path_heading: bool = False) -> Motion:
+    """`previous` up to frame `at_frame` (default: its last frame), then the new `segments`.
+
+    The previous frames are kept exactly, so the new strips start from the pose (and velocity) the
+    body has at `at_frame`; the previous strip that holds `at_frame` is cut after it. The result is a
+    whole composition (previous part + new strips), itself a source for later edits.
+    """
+    config = model.config
+    texts, lengths = validate_segments(segments, config)
+    check_previous(model, previous)
+    total = sum(previous.lengths)
+    at = total - 1 if at_frame is None else at_frame
+    if isinstance(at, bool) or not isinstance(at, (int, np.integer)) or not 0 <= at < total:
+        raise EditError(f"at_frame must be a frame of the previous result, 0 to {total - 1}, got {at_frame!r}")
+    kept_texts, kept_lengths, kept_sources, start = [], [], [], 0
+    for text, n in zip(previous.texts, previous.lengths):
+        if start > at:
+            break
+        kept_texts.append(text)
+        kept_lengths.append(min(n, at + 1 - start))
+        kept_sources.append(start)
+        start += n
+    all_texts, all_lengths = kept_texts + texts, kept_lengths + lengths
+    if sum(all_lengths) > config.max_total_frames:
+        raise EditError(f"the continued composition has {sum(all_lengths)} frames, more than the supported "
+                        f"{config.max_total_frames}; continue from a later frame or split it")
+    options = SamplingOptions.checked(config, steps, guidance, bpe_fraction, seed, device, precision, sampler)
+    old_paths = previous.segment_paths()[:len(kept_texts)]
+    new_paths = check_paths(paths, len(lengths))
+    sources = kept_sources + [None] * len(lengths)
+    return _sample_edit(model, options, previous, all_texts, all_lengths, sources,
+                        [None] * len(kept_texts) + new_paths, path_heading, None, None, None, progress,
+                        cancel, skeleton, output_paths=old_paths + new_paths)
+
+
+def _sample_edit(model, options: SamplingOptions, previous: Motion, texts, lengths, sources, paths,
+                 path_heading, seeds, blend, context, progress, cancel, skeleton,
+                 output_paths=None) -> Motion:
+    """Assemble the known frames, denoise each window around an edit, and decode the whole."""
+    config = model.config
+    blend = blend_frames(config) if blend is None else int(blend)
+    context = context_frames(config) if context is None else int(context)
+    old = torch.from_numpy(np.asarray(previous.features, dtype=np.float32))
+    known = torch.zeros(sum(lengths), config.feature_dim)
+    start = 0
+    for n, source in zip(lengths, sources):
+        if source is not None:
+            known[start:start + n] = old[source:source + n]
+        start += n
+    weight = edit_weights(lengths, sources, blend, config.feature_dim)
+    # a regenerated strip with a path: its path channels are known too
+    path_values, path_weight, _ = path_known(model, lengths, paths, path_heading)
+    if path_values is not None:
+        use = path_weight > 0
+        known[use], weight[use] = path_values[use], 1.0
+    windows = edit_windows(weight, context)
+    features = known.clone()
+    if windows:
+        text_features = _encode_texts(model, list(texts), options.device)[0]     # [S, clip]
+        starts = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(int)
+        total_steps = options.steps * len(windows)
+        for number, (a, b) in enumerate(windows):
+            indices, counts = _window_segments(lengths, a, b)
+            edited = [i for i in indices if sources[i] is None]
+            generator = torch.Generator().manual_seed(_window_seed(options.seed, edited, seeds))
+            window_paths = [paths[i] if sources[i] is None else None for i in indices]
+            project = _window_projection(model, lengths, indices, counts, window_paths, path_heading,
+                                         features, a, starts)
+            callback = None if progress is None else (
+                lambda done, total, offset=number * options.steps: progress(offset + done, total_steps))
+            features[a:b] = denoise_frames(model, options, text_features[indices][None], counts, generator,
+                                           known[a:b], weight[a:b], project, callback=callback, cancel=cancel)
+    return motion_from_features(model, features, texts, lengths, skeleton,
+                                output_paths if output_paths is not None else paths)
+
+
+def _window_projection(model, lengths, indices, counts, window_paths, path_heading, features, a, starts):
+    """The per-step path projection for a window (path frames relative to the window's start)."""
+    if not any(p is not None for p in window_paths):
+        return None
+    # the paths' frames in window coordinates: a path strip lies wholly inside its window
+    local = [None] * len(counts)
+    for k, i in enumerate(indices):
+        if window_paths[k] is not None and int(starts[i]) >= a:
+            local[k] = window_paths[k]
+    heading_before = None
+    if model.config.dataset == "humanml" and a > 0:
+        yaw = model.codec.denormalize(features[:a])[:, 0].double()
+        heading_before = yaw.sum()[None]
+    _, _, project = path_known(model, counts, local, path_heading, heading_before)
+    return project

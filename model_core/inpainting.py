@@ -1,0 +1,37 @@
+"""Editing by inpainting: a wrapper around the denoiser, not a flag inside the sampling loop.
+
+The official FlowMDM code keeps MDM's hook (diffusion/gaussian_diffusion.py, `p_mean_variance`):
+where `inpainting_mask` is set, the model's x0 prediction is replaced by `inpainted_motion` before the
+posterior step. `inpainted` does exactly that for any sampler (DDPM and DDIM alike), with the mask
+generalised to a weight in [0, 1] so a kept part can blend softly into a regenerated one.
+`project` extends it to constraints that depend on the prediction itself (a path's heading needs the
+heading the body already has, which the prediction decides).
+"""
+from __future__ import annotations
+
+from typing import Callable
+
+import torch
+
+from .guidance import Denoiser
+
+Projection = Callable[[torch.Tensor], torch.Tensor]   # x̂0 [B, T, J] → constrained x̂0
+
+
+def blend_known(x0: torch.Tensor, known: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    """lerp(x̂0, known, weight): exactly `known` where weight is 1, exactly x̂0 where it is 0."""
+    if weight.dtype == torch.bool:
+        return torch.where(weight, known.to(x0.dtype), x0)
+    return torch.lerp(x0, known.to(x0.dtype), weight.to(x0.dtype))
+
+
+def inpainted(denoise: Denoiser, known: torch.Tensor, weight: torch.Tensor,
+              project: Projection | None = None) -> Denoiser:
+    """A denoiser whose x̂0 holds `known` [.., T, J] where `weight` [.., T, J] (bool or [0, 1]) says so.
+
+    `project` (optional) runs after the overwrite, for constraints computed from the prediction.
+    """
+    def denoise_inpainted(x_t: torch.Tensor, t: int) -> torch.Tensor:
+        x0 = blend_known(denoise(x_t, t), known, weight)
+        return project(x0) if project is not None else x0
+    return denoise_inpainted
