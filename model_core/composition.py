@@ -17,6 +17,7 @@ from typing import Callable
 import numpy as np
 import torch
 
+from . import diffusion
 from . import paths as path_constraints
 from .codecs import HumanMLCodec, to_z_up
 from .diffusion import chain_schedule
@@ -199,7 +200,7 @@ class SamplingOptions:
 def denoise_frames(model, options: SamplingOptions, text_features: torch.Tensor, lengths: list[int],
                    generator: torch.Generator, known: torch.Tensor | None = None,
                    weight: torch.Tensor | None = None, project=None,
-                   callback=None, cancel: CancelToken | None = None) -> torch.Tensor:
+                   callback=None, cancel: CancelToken | None = None, renoise: bool = False) -> torch.Tensor:
     """One FlowMDM chain over segments `lengths` (text_features [1, S, clip]) → features [T, J] (CPU).
 
     With `known` / `weight` [T, J] the x0 prediction is overwritten where weight is 1 (blended where
@@ -214,7 +215,9 @@ def denoise_frames(model, options: SamplingOptions, text_features: torch.Tensor,
                              options.bpe_fraction, schedule.num_timesteps, options.precision.autocast)
     if known is not None:
         known, weight = known.to(device)[None], weight.to(device)[None]
-        denoise = inpainted(denoise, known, weight, project)
+        alphas = diffusion.official_schedule(config.diffusion_steps, config.diffusion_steps).alphas_cumprod \
+            if renoise else None
+        denoise = inpainted(denoise, known, weight, project, alphas, generator)
     denoise = cancellable(denoise, cancel, schedule.num_steps)
     was_training = model.training
     model.eval()

@@ -29,10 +29,11 @@ from .identity import model_fingerprint
 from .sampler import CancelToken
 from .skeleton import Skeleton
 
-# Chosen by measurement (README, "Editing"): kept frames beside an edit that are regenerated with it,
-# as a ramp from the edit (weight 0) to the kept motion (weight 1), and the kept context denoised
-# with the window on each side (in relative-horizon units of the model).
-BLEND_SECONDS = 0.25
+# Chosen by measurement (README, "Editing"): over the 0.5 s of kept frames beside an edit the known
+# motion is blended in with a smoothstep ramp, the network sees the known frames re-noised to each
+# step's level (RePaint's input), and one relative horizon H of kept context on each side is
+# denoised with the edit. Hard masks were 1.5x as jerky at the boundaries as a full compose.
+BLEND_SECONDS = 0.5
 CONTEXT_HORIZONS = 1.0
 
 
@@ -121,9 +122,10 @@ def _checked_indices(indices, count: int) -> list[int]:
     return sorted(set(checked))
 
 
-def edit_weights(lengths: list[int], sources, blend: int, feature_dim: int) -> torch.Tensor:
-    """Per frame: 1 where the previous motion is kept exactly, 0 in regenerated strips, and a ramp
-    over the `blend` kept frames on each side of an edit (so the two meet smoothly) [T, J]."""
+def edit_weights(lengths: list[int], sources, blend: int, feature_dim: int, mode: str = "smooth") -> torch.Tensor:
+    """Per frame: 1 where the previous motion is kept exactly, 0 in regenerated strips, and over the
+    `blend` kept frames on each side of an edit a ramp ("linear" or "smooth": smoothstep) or free
+    frames ("free": regenerated with the strip) [T, J]."""
     kept = np.concatenate([np.full(n, source is not None) for n, source in zip(lengths, sources)])
     distance = np.full(len(kept), np.inf)
     edited = np.flatnonzero(~kept)
@@ -133,7 +135,14 @@ def edit_weights(lengths: list[int], sources, blend: int, feature_dim: int) -> t
         left_gap = np.where(right > 0, frames - edited[np.maximum(right - 1, 0)], np.inf)
         right_gap = np.where(right < len(edited), edited[np.minimum(right, len(edited) - 1)] - frames, np.inf)
         distance = np.minimum(left_gap, right_gap)
-    weight = np.clip(distance / (blend + 1), 0.0, 1.0) if blend > 0 else (distance > 0).astype(float)
+    u = np.clip(distance / (blend + 1), 0.0, 1.0)
+    if mode == "free":
+        u = (distance > blend).astype(float)
+    elif mode == "smooth":
+        u = u * u * (3 - 2 * u)
+    elif mode != "linear":
+        raise ValueError(f"blend mode must be 'smooth', 'linear' or 'free', got {mode!r}")
+    weight = u if blend > 0 else (distance > 0).astype(float)
     return torch.from_numpy(weight).float()[:, None].expand(-1, feature_dim).clone()
 
 
@@ -191,7 +200,7 @@ def regenerate(model, previous: Motion, segments, strips=(), steps: int = 50, gu
                progress: Callable[[int, int], None] | None = None, cancel: CancelToken | None = None,
                skeleton: Skeleton | None = None, paths: list | None = None, path_heading: bool = False,
                seeds: list[int] | None = None, blend: int | None = None,
-               context: int | None = None) -> Motion:
+               context: int | None = None, blend_mode: str = "smooth", renoise: bool = True) -> Motion:
     """The new timeline `segments`, keeping every strip of `previous` that did not change.
 
     Changed, inserted and appended strips, and those listed in `strips` (0-based), are sampled
@@ -209,7 +218,8 @@ def regenerate(model, previous: Motion, segments, strips=(), steps: int = 50, gu
     check_previous(model, previous)
     plan = plan_edit(previous, list(zip(texts, lengths)), strips, paths)
     return _sample_edit(model, options, previous, texts, lengths, plan.sources, paths, path_heading,
-                        seeds, blend, context, progress, cancel, skeleton)
+                        seeds, blend, context, progress, cancel, skeleton, blend_mode=blend_mode,
+                        renoise=renoise)
 
 
 def continue_from(model, previous: Motion, segments, at_frame: int | None = None, steps: int = 50,
@@ -220,8 +230,8 @@ def continue_from(model, previous: Motion, segments, at_frame: int | None = None
                   path_heading: bool = False) -> Motion:
     """`previous` up to frame `at_frame` (default: its last frame), then the new `segments`.
 
-    The previous frames are kept exactly, so the new strips start from the pose (and velocity) the
-    body has at `at_frame`; the previous strip that holds `at_frame` is cut after it. The result is a
+    The previous frames are kept exactly (no blend margin), so the new strips start from the pose
+    (and velocity) the body has at `at_frame`; the previous strip that holds `at_frame` is cut after it. The result is a
     whole composition (previous part + new strips), itself a source for later edits.
     """
     config = model.config
@@ -248,13 +258,13 @@ def continue_from(model, previous: Motion, segments, at_frame: int | None = None
     new_paths = check_paths(paths, len(lengths))
     sources = kept_sources + [None] * len(lengths)
     return _sample_edit(model, options, previous, all_texts, all_lengths, sources,
-                        [None] * len(kept_texts) + new_paths, path_heading, None, None, None, progress,
+                        [None] * len(kept_texts) + new_paths, path_heading, None, 0, None, progress,
                         cancel, skeleton, output_paths=old_paths + new_paths)
 
 
 def _sample_edit(model, options: SamplingOptions, previous: Motion, texts, lengths, sources, paths,
                  path_heading, seeds, blend, context, progress, cancel, skeleton,
-                 output_paths=None) -> Motion:
+                 output_paths=None, blend_mode: str = "smooth", renoise: bool = True) -> Motion:
     """Assemble the known frames, denoise each window around an edit, and decode the whole."""
     config = model.config
     blend = blend_frames(config) if blend is None else int(blend)
@@ -266,7 +276,7 @@ def _sample_edit(model, options: SamplingOptions, previous: Motion, texts, lengt
         if source is not None:
             known[start:start + n] = old[source:source + n]
         start += n
-    weight = edit_weights(lengths, sources, blend, config.feature_dim)
+    weight = edit_weights(lengths, sources, blend, config.feature_dim, blend_mode)
     # a regenerated strip with a path: its path channels are known too
     path_values, path_weight, _ = path_known(model, lengths, paths, path_heading)
     if path_values is not None:
@@ -288,7 +298,8 @@ def _sample_edit(model, options: SamplingOptions, previous: Motion, texts, lengt
             callback = None if progress is None else (
                 lambda done, total, offset=number * options.steps: progress(offset + done, total_steps))
             features[a:b] = denoise_frames(model, options, text_features[indices][None], counts, generator,
-                                           known[a:b], weight[a:b], project, callback=callback, cancel=cancel)
+                                           known[a:b], weight[a:b], project, callback=callback, cancel=cancel,
+                                           renoise=renoise)
     return motion_from_features(model, features, texts, lengths, skeleton,
                                 output_paths if output_paths is not None else paths)
 

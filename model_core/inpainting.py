@@ -26,12 +26,20 @@ def blend_known(x0: torch.Tensor, known: torch.Tensor, weight: torch.Tensor) -> 
 
 
 def inpainted(denoise: Denoiser, known: torch.Tensor, weight: torch.Tensor,
-              project: Projection | None = None) -> Denoiser:
+              project: Projection | None = None, renoise: torch.Tensor | None = None,
+              generator: torch.Generator | None = None) -> Denoiser:
     """A denoiser whose x̂0 holds `known` [.., T, J] where `weight` [.., T, J] (bool or [0, 1]) says so.
 
     `project` (optional) runs after the overwrite, for constraints computed from the prediction.
+    `renoise` (ᾱ of the training chain, [num_timesteps]) also shows the network the known frames
+    noised to the step's level, q_sample(known, t), in place of the chain's own x_t (RePaint's input).
     """
     def denoise_inpainted(x_t: torch.Tensor, t: int) -> torch.Tensor:
+        if renoise is not None:
+            alpha_bar = float(renoise[t])
+            noise = torch.randn(x_t.shape, generator=generator, dtype=x_t.dtype).to(x_t.device)
+            noised = alpha_bar ** 0.5 * known.to(x_t.dtype) + (1 - alpha_bar) ** 0.5 * noise
+            x_t = blend_known(x_t, noised, weight)
         x0 = blend_known(denoise(x_t, t), known, weight)
         return project(x0) if project is not None else x0
     return denoise_inpainted
