@@ -5,6 +5,7 @@ when it registers) works before torch is installed:
 
     model = model_core.load_model("model001300000.pt")        # official (+ args.json) or own format
     motion = model_core.compose(model, [("walk forward", 90), ("sit down", 60)], steps=50)
+    edited = model_core.regenerate(model, motion, [("walk forward", 90), ("jump", 45)])  # strip 1 redone
 """
 from __future__ import annotations
 
@@ -14,6 +15,8 @@ _EXPORTS = {
     "load_model": "checkpoint", "load_checkpoint": "checkpoint", "save_checkpoint": "checkpoint",
     "CheckpointError": "checkpoint",
     "compose": "composition", "Motion": "composition", "Cancelled": "composition",
+    "regenerate": "editing", "continue_from": "editing", "plan_edit": "editing", "EditPlan": "editing",
+    "EditError": "editing", "validate_path": "paths",
     "read_timeline": "timeline", "write_timeline": "timeline", "load_timeline": "timeline",
     "FlowMDMConfig": "config", "FlowMDM": "denoiser",
 }

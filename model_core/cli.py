@@ -35,6 +35,20 @@ def build_parser() -> argparse.ArgumentParser:
     add_sampling_arguments(compose, seed=0, device="cpu")
     compose.add_argument("--precision", default="auto", choices=("auto", "fp32", "bf16", "fp16"))
     compose.add_argument("--sampler", default="ddpm", choices=("ddpm", "ddim"))
+    edit = compose.add_argument_group(
+        "editing", "start from an earlier result: strips whose text and length are unchanged keep their motion")
+    source = edit.add_mutually_exclusive_group()
+    source.add_argument("--from", dest="source", type=Path, metavar="OLD.npz",
+                        help="keep every strip of OLD.npz that is unchanged at the same position; regenerate "
+                             "the changed, inserted and appended ones")
+    source.add_argument("--continue-from", dest="continue_from", type=Path, metavar="OLD.npz",
+                        help="OLD.npz's motion (up to --at-frame), then the timeline's strips after it")
+    edit.add_argument("--regenerate", type=int, nargs="+", default=[], metavar="I",
+                      help="with --from: also regenerate these strips (0-based) even if unchanged")
+    edit.add_argument("--at-frame", type=int, metavar="N",
+                      help="with --continue-from: continue from this frame of OLD (default: its last)")
+    compose.add_argument("--path-heading", action="store_true",
+                         help="turn the body to face along each strip's path (HumanML3D models always do)")
     compose.add_argument("--traceback", action="store_true", help="show the full stack on errors")
     return parser
 
@@ -47,8 +61,38 @@ def _model_frames(segments, timeline_fps, model_fps):
     return [(text, max(1, round(frames * model_fps / timeline_fps))) for text, frames in segments]
 
 
+def _load_previous(path: Path):
+    """OLD.npz as a Motion, or a one-line error naming what is wrong with it."""
+    from .composition import Motion
+
+    if not path.is_file():
+        raise ValueError(f"{path}: no such file; give the .npz an earlier compose wrote")
+    try:
+        previous = Motion.load_npz(path)
+    except KeyError as error:
+        raise ValueError(f"{path}: not a motion written by `python -m model_core compose` (it lacks "
+                         f"{error}); compose it again") from None
+    except (ValueError, OSError) as error:
+        raise ValueError(f"{path}: not a readable .npz ({error})") from None
+    return previous
+
+
+def _check_edit_arguments(args: argparse.Namespace, count: int) -> None:
+    if args.regenerate and args.source is None:
+        raise ValueError("--regenerate needs --from OLD.npz (the result whose other strips are kept)")
+    if args.at_frame is not None and args.continue_from is None:
+        raise ValueError("--at-frame needs --continue-from OLD.npz")
+    for index in args.regenerate:
+        if not 0 <= index < count:
+            raise ValueError(f"--regenerate {index}: out of range, the timeline has {count} strips "
+                             f"(0 to {count - 1})")
+
+
 def run_compose(args: argparse.Namespace) -> None:
     timeline = load_timeline(args.timeline)  # a bad file fails before torch loads
+    _check_edit_arguments(args, len(timeline.segments))
+    previous_path = args.source or args.continue_from
+    previous = _load_previous(previous_path) if previous_path is not None else None
 
     from tqdm import tqdm
 
@@ -60,15 +104,37 @@ def run_compose(args: argparse.Namespace) -> None:
     model = load_model(checkpoint, clip_path=args.clip, device=str(device))
     segments = _model_frames(timeline.segments, timeline.fps, model.config.fps)
     args.out.parent.mkdir(parents=True, exist_ok=True)
+    options = dict(steps=args.steps, guidance=args.guidance, bpe_fraction=args.bpe_fraction, seed=args.seed,
+                   device=device, precision=args.precision, sampler=args.sampler, paths=timeline.paths,
+                   path_heading=args.path_heading)
     with tqdm(total=args.steps, desc="denoising", unit="step", file=sys.stderr, dynamic_ncols=True) as bar:
-        motion = compose(model, segments, steps=args.steps, guidance=args.guidance,
-                         bpe_fraction=args.bpe_fraction, seed=args.seed, device=device,
-                         precision=args.precision, sampler=args.sampler,
-                         progress=lambda step, total: bar.update(step - bar.n))
+        def progress(step: int, total: int) -> None:
+            bar.total = total
+            bar.update(step - bar.n)
+
+        if args.source is not None:
+            from .editing import check_previous, plan_edit, regenerate
+
+            check_previous(model, previous)
+            plan = plan_edit(previous, segments, args.regenerate, timeline.paths)
+            print(f"kept strips: {_indices(plan.kept)}; regenerated strips: {_indices(plan.regenerated)}")
+            motion = regenerate(model, previous, segments, strips=args.regenerate, progress=progress, **options)
+        elif args.continue_from is not None:
+            from .editing import continue_from
+
+            motion = continue_from(model, previous, segments, at_frame=args.at_frame, progress=progress, **options)
+            print(f"kept {len(motion.lengths) - len(segments)} strip(s) of {previous_path.name}; "
+                  f"generated {len(segments)} after them")
+        else:
+            motion = compose(model, segments, progress=progress, **options)
     motion.save_npz(args.out)
     frames = len(motion.joints)
     print(f"wrote {args.out}: {frames} frames ({frames / motion.fps:.1f} s at {motion.fps:g} fps), "
           f"{len(motion.texts)} segments")
+
+
+def _indices(indices: list[int]) -> str:
+    return " ".join(map(str, indices)) if indices else "none"
 
 
 def _one_line_warning(message, category, filename, lineno, line=None):

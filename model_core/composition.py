@@ -18,7 +18,8 @@ import numpy as np
 import torch
 
 from . import diffusion
-from . import paths as path_constraints
+from . import path_features as path_constraints
+from .paths import validate_path
 from .codecs import HumanMLCodec, to_z_up
 from .diffusion import chain_schedule
 from .guidance import GuidedDenoiser
@@ -241,7 +242,7 @@ def path_known(model, lengths: list[int], paths: list, heading: bool = False,
     known = torch.zeros(total, config.feature_dim)
     weight = torch.zeros(total, config.feature_dim)
     starts = np.concatenate([[0], np.cumsum(lengths)[:-1]]).tolist()
-    constraints = [path_constraints.PathConstraint(path_constraints.validate_path(p, f"segment {i + 1} path"),
+    constraints = [path_constraints.PathConstraint(validate_path(p, f"segment {i + 1} path"),
                                                    int(starts[i]), int(lengths[i]))
                    for i, p in enumerate(paths) if p is not None]
     projections = []
@@ -274,7 +275,7 @@ def check_paths(paths, count: int) -> list:
         return [None] * count
     if isinstance(paths, (str, bytes)) or not hasattr(paths, "__len__") or len(paths) != count:
         raise ValueError(f"paths must list one entry per segment ({count}), None where a segment has none")
-    return [None if p is None else path_constraints.validate_path(p, f"segment {i + 1} path").tolist()
+    return [None if p is None else validate_path(p, f"segment {i + 1} path").tolist()
             for i, p in enumerate(paths)]
 
 

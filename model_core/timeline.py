@@ -1,8 +1,10 @@
 """Timeline files: the official FlowMDM `{"text": [...], "lengths": [...]}` JSON.
 
 Lengths are in the model's frames (30 fps Babel, 20 fps HumanML3D). Optional keys written by this
-project: "start" (frame where each segment starts, for editors that place strips with gaps) and
-"fps". Generation always packs the segments end to end, as the official code does.
+project: "start" (frame where each segment starts, for editors that place strips with gaps), "fps",
+and "path" (one entry per segment, null where none: [[x, y], ...] metres on the ground plane,
+relative to where the segment starts, that the root follows). Generation always packs the segments
+end to end, as the official code does.
 """
 from __future__ import annotations
 
@@ -20,6 +22,7 @@ class Timeline:
     segments: list[tuple[str, int]]  # (text, frames)
     starts: list[int] | None = None
     fps: float | None = None
+    paths: list | None = None  # per segment: [[x, y], ...] or None
 
 
 def _whole_number(value) -> bool:
@@ -56,7 +59,28 @@ def parse_timeline(data, source: str = "timeline") -> Timeline:
     fps = data.get("fps")
     if fps is not None and (isinstance(fps, bool) or not isinstance(fps, (int, float)) or fps <= 0):
         raise TimelineError(f"{source}: 'fps' must be a positive number, got {fps!r}")
-    return Timeline(list(zip(texts, lengths)), starts, fps)
+    paths = data.get("path")
+    if paths is not None:
+        paths = _parse_paths(paths, len(texts), source)
+    return Timeline(list(zip(texts, lengths)), starts, fps, paths)
+
+
+def _parse_paths(paths, count: int, source: str) -> list:
+    from .paths import validate_path  # numpy only
+
+    if not isinstance(paths, list) or len(paths) != count:
+        raise TimelineError(f"{source}: 'path' must list one entry per segment ({count}), null where a "
+                            "segment has none")
+    parsed = []
+    for i, path in enumerate(paths, start=1):
+        if path is None:
+            parsed.append(None)
+            continue
+        try:
+            parsed.append(validate_path(path, f"{source}: segment {i} path").tolist())
+        except ValueError as error:
+            raise TimelineError(str(error)) from None
+    return parsed
 
 
 def load_timeline(path: str | Path) -> Timeline:
@@ -76,12 +100,14 @@ def read_timeline(path: str | Path) -> list[tuple[str, int]]:
 
 
 def write_timeline(path: str | Path, segments: list[tuple[str, int]], starts: list[int] | None = None,
-                   fps: float | None = None) -> None:
-    """Write the official format (plus "start"/"fps" when given); validated like a read."""
+                   fps: float | None = None, paths: list | None = None) -> None:
+    """Write the official format (plus "start"/"fps"/"path" when given); validated like a read."""
     data: dict = {"text": [text for text, _ in segments], "lengths": [frames for _, frames in segments]}
     if starts is not None:
         data["start"] = list(starts)
     if fps is not None:
         data["fps"] = fps
+    if paths is not None and any(p is not None for p in paths):
+        data["path"] = [None if p is None else [list(map(float, point)) for point in p] for p in paths]
     parse_timeline(data, str(path))
     Path(path).write_text(json.dumps(data, indent=2, ensure_ascii=False) + "\n", encoding="utf-8")

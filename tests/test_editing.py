@@ -11,7 +11,8 @@ from model_core.codecs import BabelCodec, HumanMLCodec
 from model_core.composition import Cancelled, Motion, compose
 from model_core.editing import EditError, continue_from, plan_edit, regenerate
 from model_core.inpainting import inpainted
-from model_core.paths import PathConstraint, humanml_path, positions_along, validate_path
+from model_core.path_features import PathConstraint, humanml_path
+from model_core.paths import positions_along, validate_path
 from model_core.text import LearnedTextConfig, LearnedTextEncoder
 
 SEGMENTS = [("walk forward", 40), ("jump in place", 36), ("wave the right hand", 40), ("squat", 36)]
