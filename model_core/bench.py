@@ -25,6 +25,7 @@ from .diffusion import chain_schedule
 from .config import FlowMDMConfig
 from .denoiser import FlowMDM
 from .precision import resolve_precision
+from .bench_editing import print_editing_table
 from .guidance import guided_x0, uses_absolute
 
 SCENARIOS = Path(__file__).resolve().parent / "data" / "scenarios"
@@ -224,16 +225,21 @@ def run(quick: bool) -> None:
           "variant chain time (1000 steps, wall clock); cpu-sp. = the same in process CPU time; peak MB = peak RSS growth during one step; max|dx0| = largest "
           "deviation of the guided x0 from efficient fp32.")
     print_memory_scaling()
+    print_editing_table()
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m model_core.bench", description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="one timed step per kind instead of three")
     parser.add_argument("--threads", type=int, help="torch threads (default: torch's choice)")
+    parser.add_argument("--editing", action="store_true", help="only the editing table (regenerate one strip)")
     args = parser.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
-    run(args.quick)
+    if args.editing:
+        print_editing_table()
+    else:
+        run(args.quick)
 
 
 if __name__ == "__main__":

@@ -18,16 +18,14 @@ import numpy as np
 import torch
 
 from . import diffusion
-from . import path_features as path_constraints
-from .paths import validate_path
-from .codecs import HumanMLCodec, to_z_up
+from .path_features import check_paths, path_known
 from .diffusion import chain_schedule
 from .guidance import GuidedDenoiser
 from .identity import model_fingerprint
 from .inpainting import blend_known, inpainted
 from .precision import Precision, resolve_precision
 from .sampler import Cancelled, CancelToken, cancellable, sampler_named
-from .skeleton import Skeleton, default_skeleton, forward_kinematics, inverse_kinematics
+from .skeleton import Skeleton, default_skeleton
 
 __all__ = ["Cancelled", "Motion", "SamplingOptions", "compose", "resolve_device", "validate_segments"]
 
@@ -147,18 +145,6 @@ def _encode_texts(model, texts: list[str], device: torch.device) -> torch.Tensor
     return model.text_encoder.encode(texts).to(device=device, dtype=torch.float32)[None]
 
 
-def _decode(model, features: torch.Tensor, skeleton: Skeleton | None):
-    """features [T, J] → (joints, rotations, translation) on the CPU, Z-up world."""
-    skeleton = skeleton or default_skeleton()
-    if isinstance(model.codec, HumanMLCodec):
-        joints = to_z_up(model.codec.recover_joints(features))
-        rotations, translation = inverse_kinematics(skeleton, joints)
-    else:
-        rotations, translation = model.codec.decode(features)
-        joints = forward_kinematics(skeleton, rotations, translation)[:, :22]
-    return joints, rotations, translation
-
-
 def _model_device(model) -> torch.device:
     parameter = next(model.parameters(), None)
     return parameter.device if parameter is not None else torch.device("cpu")
@@ -231,59 +217,11 @@ def denoise_frames(model, options: SamplingOptions, text_features: torch.Tensor,
     return x0[0].float().cpu()
 
 
-def path_known(model, lengths: list[int], paths: list, heading: bool = False,
-               heading_before: torch.Tensor | None = None):
-    """Known features, weights [T, J] and the per-step projection for the segments' paths (None
-    entries have none); (None, None, None) when no segment has a path."""
-    if not any(p is not None for p in paths):
-        return None, None, None
-    config, codec = model.config, model.codec
-    total = sum(lengths)
-    known = torch.zeros(total, config.feature_dim)
-    weight = torch.zeros(total, config.feature_dim)
-    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]]).tolist()
-    constraints = [path_constraints.PathConstraint(validate_path(p, f"segment {i + 1} path"),
-                                                   int(starts[i]), int(lengths[i]))
-                   for i, p in enumerate(paths) if p is not None]
-    projections = []
-    for constraint in constraints:
-        if isinstance(codec, HumanMLCodec):
-            projection = path_constraints.humanml_path(codec, constraint, known, weight, heading_before)
-            if projection is not None:
-                projections.append(projection)
-        else:
-            path_constraints.babel_path(codec, constraint, known, weight)
-    if heading and not isinstance(codec, HumanMLCodec):
-        projections.append(path_constraints.babel_heading_projection(codec, constraints))
-    return known, weight, _chain(projections)
-
-
-def _chain(projections):
-    if not projections:
-        return None
-
-    def project(x0: torch.Tensor) -> torch.Tensor:
-        for projection in projections:
-            x0 = projection(x0)
-        return x0
-    return project
-
-
-def check_paths(paths, count: int) -> list:
-    """None → no paths; else one entry per segment, each None or a valid point list (as lists)."""
-    if paths is None:
-        return [None] * count
-    if isinstance(paths, (str, bytes)) or not hasattr(paths, "__len__") or len(paths) != count:
-        raise ValueError(f"paths must list one entry per segment ({count}), None where a segment has none")
-    return [None if p is None else validate_path(p, f"segment {i + 1} path").tolist()
-            for i, p in enumerate(paths)]
-
-
 def motion_from_features(model, features: torch.Tensor, texts: list[str], lengths: list[int],
                          skeleton: Skeleton | None = None, paths: list | None = None) -> Motion:
     """Decode features [T, J] of the model's codec into a Motion."""
     with torch.no_grad():
-        joints, rotations, translation = _decode(model, features, skeleton)
+        joints, rotations, translation = model.codec.to_motion(features, skeleton or default_skeleton())
     return Motion(features=features.numpy(), joints=joints.float().numpy(),
                   rotations=rotations.float().numpy(), translation=translation.float().numpy(),
                   fps=float(model.config.fps), lengths=list(lengths), texts=list(texts),
@@ -313,7 +251,7 @@ def compose(model, segments, steps: int = 50, guidance: float | None = None,
     options = SamplingOptions.checked(config, steps, guidance, bpe_fraction, seed, device, precision, sampler)
     paths = check_paths(paths, len(lengths))
     text_features = _encode_texts(model, texts, options.device)
-    known, weight, project = path_known(model, lengths, paths, path_heading)
+    known, weight, project = path_known(model.codec, lengths, paths, path_heading)
     generator = torch.Generator().manual_seed(options.seed)
     features = denoise_frames(model, options, text_features, lengths, generator, known, weight, project,
                               callback=progress, cancel=cancel)

@@ -23,8 +23,9 @@ from typing import Callable
 import numpy as np
 import torch
 
-from .composition import (Motion, SamplingOptions, _encode_texts, check_paths, denoise_frames,
-                          motion_from_features, path_known, validate_segments)
+from .composition import (Motion, SamplingOptions, _encode_texts, denoise_frames, motion_from_features,
+                          validate_segments)
+from .path_features import check_paths, path_known
 from .identity import model_fingerprint
 from .sampler import CancelToken
 from .skeleton import Skeleton
@@ -278,7 +279,7 @@ def _sample_edit(model, options: SamplingOptions, previous: Motion, texts, lengt
         start += n
     weight = edit_weights(lengths, sources, blend, config.feature_dim, blend_mode)
     # a regenerated strip with a path: its path channels are known too
-    path_values, path_weight, _ = path_known(model, lengths, paths, path_heading)
+    path_values, path_weight, _ = path_known(model.codec, lengths, paths, path_heading)
     if path_values is not None:
         use = path_weight > 0
         known[use], weight[use] = path_values[use], 1.0
@@ -314,8 +315,8 @@ def _window_projection(model, lengths, indices, counts, window_paths, path_headi
         if window_paths[k] is not None and int(starts[i]) >= a:
             local[k] = window_paths[k]
     heading_before = None
-    if model.config.dataset == "humanml" and a > 0:
+    if model.codec.kind == "humanml" and a > 0:
         yaw = model.codec.denormalize(features[:a])[:, 0].double()
         heading_before = yaw.sum()[None]
-    _, _, project = path_known(model, counts, local, path_heading, heading_before)
+    _, _, project = path_known(model.codec, counts, local, path_heading, heading_before)
     return project

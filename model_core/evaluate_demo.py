@@ -1,6 +1,7 @@
 """Evaluate a model trained on the procedural corpus on held-out compositions; print a markdown table.
 
     python -m model_core.evaluate_demo [--checkpoint P] [--compositions N] [--steps 1000 50] [--seed S] [--quick]
+    python -m model_core.evaluate_demo --editing [--steps 50]     # editing by inpainting, and paths
 
 For each number of steps, every composition is sampled three ways (BPE at the model's fraction,
 absolute-only, relative-only) and scored for per-segment action accuracy (k-NN among real corpus clips),
@@ -17,6 +18,7 @@ import torch
 
 from .checkpoint import load_model
 from .demo import DEMO_CHECKPOINT
+from .evaluation.editing import editing_table, evaluate_editing, evaluate_paths
 from .evaluation.reference import build_reference
 from .evaluation.run import confusion_lines, evaluate_variant, markdown_table, summary_lines, variants
 from .evaluation.scenarios import held_out_compositions
@@ -38,6 +40,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     p.add_argument("--quick", action="store_true", help="a fast smoke run: few compositions, steps and clips")
     p.add_argument("--markdown", type=Path, help="also write the report to this file")
+    p.add_argument("--editing", action="store_true", help="evaluate editing instead: regenerate the middle strip "
+                   "of each composition (blend and context variants) and follow paths")
     return p.parse_args(argv)
 
 
@@ -51,6 +55,35 @@ def render(args: argparse.Namespace, results, reference, scenes, started: float)
                                                       for r in results)
                   + f"; total {time.perf_counter() - started:.0f} s.")
     return "\n".join(report)
+
+
+def editing_report(model, scenes, reference, steps_list, args) -> str:
+    horizon = model.config.rpe_horizon
+    fps = int(model.config.fps)
+    lines = []
+    for steps in steps_list:
+        variants = {
+            "default: smooth 0.5 s + re-noised known, context 1 H": {},
+            "hard mask (official hook alone), context 1 H": dict(blend=0, renoise=False),
+            "smooth 0.5 s, no re-noising": dict(renoise=False),
+            "free 0.25 s margin + re-noised": dict(blend=fps // 4, blend_mode="free"),
+            "default, context 0.5 H": dict(context=horizon // 2),
+            "default, context 2 H": dict(context=2 * horizon),
+            "default, whole timeline": dict(context=100_000),
+        }
+        baseline, results = evaluate_editing(model, scenes, reference, steps, seed=args.seed, variants=variants,
+                                             precision=args.precision, progress=say)
+        lines += [f"Regenerate the middle strip (another action), {steps} steps, {len(scenes)} compositions:", "",
+                  editing_table(baseline, results), ""]
+        for heading in (False, True):
+            rows = evaluate_paths(model, steps, seed=args.seed, precision=args.precision, heading=heading)
+            lines += [f"Path following, {steps} steps" + (", heading along the tangent" if heading else "") + ":", "",
+                      "| strip | path | mean distance (m) | max distance (m) | foot skating (m/s) |",
+                      "|---|---|---:|---:|---:|"]
+            lines += [f"| {a} | {shape} | {mean:.3f} | {worst:.3f} | {skate:.3f} |"
+                      for a, shape, mean, worst, skate in rows]
+            lines.append("")
+    return "\n".join(lines)
 
 
 def say(message: str) -> None:
@@ -75,6 +108,9 @@ def main(argv: list[str] | None = None) -> int:
     reference = build_reference(per_action=per_action, held_out_per_action=3 if args.quick else 10,
                                 sequences=20 if args.quick else 150)
     scenes = held_out_compositions(compositions, fps=model.config.fps)
+    if args.editing:
+        print(editing_report(model, scenes, reference, steps_list, args))
+        return 0
     results = []
     for steps in steps_list:
         for name, fraction in variants(model):

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from .paths import positions_along
+from .paths import positions_along, validate_path
 from .rotations import matrix_to_rotation_6d_rows, rotation_6d_rows_to_matrix
 
 BABEL_VELOCITY = slice(1, 3)
@@ -68,7 +68,7 @@ def babel_path(codec, constraint: PathConstraint, known: torch.Tensor, weight: t
     deltas = np.diff(np.concatenate([[[0.0, 0.0]], positions]), axis=0)   # [n, 2] metres per frame
     rows = slice(first, first + len(deltas))
     mean, std = codec.mean[BABEL_VELOCITY].double(), codec.std[BABEL_VELOCITY].double()
-    values = (torch.from_numpy(deltas) - mean) / (std + 1e-12)
+    values = (torch.from_numpy(deltas) - mean) / (std + codec.std_epsilon)
     known[rows, BABEL_VELOCITY] = values.to(known.dtype)
     weight[rows, BABEL_VELOCITY] = 1.0
 
@@ -88,7 +88,7 @@ def babel_heading_projection(codec, constraints: list[PathConstraint]):
         x0 = x0.clone()
         for first, yaw in targets:
             rows = slice(first, first + len(yaw))
-            sixd = x0[..., rows, BABEL_ROOT_6D] * (std.to(x0) + 1e-12) + mean.to(x0)
+            sixd = x0[..., rows, BABEL_ROOT_6D] * (std.to(x0) + codec.std_epsilon) + mean.to(x0)
             root = rotation_6d_rows_to_matrix(sixd.float())                   # [..., n, 3, 3]
             forward = root[..., :, 2]                                            # body +Z in the world
             turn = yaw.to(root) - torch.atan2(forward[..., 1], forward[..., 0])
@@ -96,7 +96,7 @@ def babel_heading_projection(codec, constraints: list[PathConstraint]):
             zero, one = torch.zeros_like(c), torch.ones_like(c)
             rz = torch.stack([c, -s, zero, s, c, zero, zero, zero, one], dim=-1).unflatten(-1, (3, 3))
             turned = matrix_to_rotation_6d_rows(rz @ root).to(x0)
-            x0[..., rows, BABEL_ROOT_6D] = (turned - mean.to(x0)) / (std.to(x0) + 1e-12)
+            x0[..., rows, BABEL_ROOT_6D] = (turned - mean.to(x0)) / (std.to(x0) + codec.std_epsilon)
         return x0
 
     return project
@@ -142,3 +142,50 @@ def humanml_path(codec, constraint: PathConstraint, known: torch.Tensor, weight:
         return x0
 
     return project
+
+
+def path_known(codec, lengths: list[int], paths: list, heading: bool = False,
+               heading_before: torch.Tensor | None = None):
+    """Known features, weights [T, J] and the per-step projection for the segments' paths (None
+    entries have none); (None, None, None) when no segment has a path."""
+    if not any(p is not None for p in paths):
+        return None, None, None
+    total = sum(lengths)
+    known = torch.zeros(total, codec.feature_dim)
+    weight = torch.zeros(total, codec.feature_dim)
+    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]]).tolist()
+    constraints = [PathConstraint(validate_path(p, f"segment {i + 1} path"),
+                                                   int(starts[i]), int(lengths[i]))
+                   for i, p in enumerate(paths) if p is not None]
+    projections = []
+    for constraint in constraints:
+        if codec.kind == "humanml":
+            projection = humanml_path(codec, constraint, known, weight, heading_before)
+            if projection is not None:
+                projections.append(projection)
+        else:
+            babel_path(codec, constraint, known, weight)
+    if heading and codec.kind != "humanml":
+        projections.append(babel_heading_projection(codec, constraints))
+    return known, weight, _chain(projections)
+
+
+def _chain(projections):
+    if not projections:
+        return None
+
+    def project(x0: torch.Tensor) -> torch.Tensor:
+        for projection in projections:
+            x0 = projection(x0)
+        return x0
+    return project
+
+
+def check_paths(paths, count: int) -> list:
+    """None → no paths; else one entry per segment, each None or a valid point list (as lists)."""
+    if paths is None:
+        return [None] * count
+    if isinstance(paths, (str, bytes)) or not hasattr(paths, "__len__") or len(paths) != count:
+        raise ValueError(f"paths must list one entry per segment ({count}), None where a segment has none")
+    return [None if p is None else validate_path(p, f"segment {i + 1} path").tolist()
+            for i, p in enumerate(paths)]

@@ -1,5 +1,6 @@
 """Editing by inpainting: kept strips bit for bit, windows local to the edit, paths, errors."""
 import threading
+import warnings
 
 import numpy as np
 import pytest
@@ -156,7 +157,8 @@ def test_regenerate_refuses_a_result_of_another_model(babel_model, previous):
     with pytest.raises(EditError, match="another model"):
         regenerate(other, previous, SEGMENTS, strips=[1], steps=2)
     humanml = _equipped(tiny_model(seed=1, dataset="humanml"), HumanMLCodec.bundled())
-    with pytest.raises(EditError, match="263-D"):
+    with pytest.raises(EditError, match="263-D"), warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the 36-frame strips are short for HumanML3D's trained range
         regenerate(humanml, previous, SEGMENTS, strips=[1], steps=2)
 
 

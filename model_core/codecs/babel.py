@@ -12,6 +12,7 @@ from pathlib import Path
 import torch
 from torch import Tensor
 
+from .base import FeatureCodec
 from ..rotations import (axis_angle_to_matrix, matrix_to_axis_angle, matrix_to_rotation_6d_rows,
                          rotation_6d_rows_to_matrix)
 
@@ -80,12 +81,14 @@ def _as_stats_vector(values, name: str) -> Tensor:
     return vector
 
 
-class BabelCodec:
+class BabelCodec(FeatureCodec):
     """Normalised 135-D features <-> (SMPL-H local rotations, root translation), 30 fps, Z-up."""
 
+    kind = "babel"
     feature_dim = FEATURE_DIM
     fps = 30
     root_channels = 9  # height, xy velocity, global orientation: where the body goes and faces
+    std_epsilon = STD_EPSILON
 
     def __init__(self, mean, std):
         self.mean = _as_stats_vector(mean, "mean")
@@ -123,20 +126,8 @@ class BabelCodec:
             raise ValueError(f"{path} is not a Babel statistics json with 'mean' and 'std' lists of "
                              f"{FEATURE_DIM} numbers ({error})") from None
 
-    def _stats_like(self, features: Tensor) -> tuple[Tensor, Tensor]:
-        return (self.mean.to(features.device, features.dtype), self.std.to(features.device, features.dtype))
-
-    def normalize(self, features: Tensor) -> Tensor:
-        features = torch.as_tensor(features)
-        _check_last_dim(features, "BabelCodec.normalize")
-        mean, std = self._stats_like(features)
-        return (features - mean) / (std + STD_EPSILON)
-
-    def denormalize(self, features: Tensor) -> Tensor:
-        features = torch.as_tensor(features)
-        _check_last_dim(features, "BabelCodec.denormalize")
-        mean, std = self._stats_like(features)
-        return features * std + mean
+    def check_features(self, features: Tensor, what: str) -> None:
+        _check_last_dim(features, what)
 
     def decode(self, features: Tensor) -> tuple[Tensor, Tensor]:
         """Normalised [..., T, 135] -> (rotmats [..., T, 22, 3, 3], translation [..., T, 3])."""
@@ -147,3 +138,9 @@ class BabelCodec:
     def encode(self, rotmats: Tensor, translation: Tensor, canonicalize: bool = True) -> Tensor:
         """(rotmats [..., T, 22, 3, 3], translation [..., T, 3]) -> normalised features [..., T, 135]."""
         return self.normalize(features_from_motion(rotmats, translation, canonicalize))
+
+    def to_motion(self, features: Tensor, skeleton) -> tuple[Tensor, Tensor, Tensor]:
+        from ..skeleton import forward_kinematics
+
+        rotations, translation = self.decode(features)
+        return forward_kinematics(skeleton, rotations, translation)[:, :22], rotations, translation

@@ -11,6 +11,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from .base import FeatureCodec
 from ..rotations import matrix_to_rotation_6d_cols, quaternion_apply, quaternion_to_matrix
 from .humanml_ik import (FACE_JOINTS, TARGET_BONE_LENGTHS, TARGET_OFFSETS, bone_lengths, forward_kinematics,
                          inverse_kinematics, qbetween, qinv, qmul, qrot)
@@ -121,9 +122,10 @@ def _load_stats_vector(values, name: str) -> Tensor:
     return vector
 
 
-class HumanMLCodec:
+class HumanMLCodec(FeatureCodec):
     """Normalised 263-D features <-> joint positions [..., T, 22, 3], 20 fps, Y-up (use to_z_up)."""
 
+    kind = "humanml"
     feature_dim = FEATURE_DIM
     fps = 20
     root_channels = 4  # yaw velocity, xz velocity, height: where the body goes and faces
@@ -153,23 +155,19 @@ class HumanMLCodec:
                 raise ValueError(f"{path} is not a .npy array of {FEATURE_DIM} numbers ({error})") from None
         return cls(*arrays)
 
-    def _stats_like(self, features: Tensor) -> tuple[Tensor, Tensor]:
-        return (self.mean.to(features.device, features.dtype), self.std.to(features.device, features.dtype))
-
-    def normalize(self, features: Tensor) -> Tensor:
-        features = torch.as_tensor(features)
-        _check_features(features, "HumanMLCodec.normalize")
-        mean, std = self._stats_like(features)
-        return (features - mean) / std
-
-    def denormalize(self, features: Tensor) -> Tensor:
-        features = torch.as_tensor(features)
-        _check_features(features, "HumanMLCodec.denormalize")
-        mean, std = self._stats_like(features)
-        return features * std + mean
+    def check_features(self, features: Tensor, what: str) -> None:
+        _check_features(features, what)
 
     def recover_joints(self, features: Tensor) -> Tensor:
         """Normalised [..., T, 263] -> joints [..., T, 22, 3], Y-up, starting at the origin facing +Z."""
         features = torch.as_tensor(features)
         _check_features(features, "HumanMLCodec.recover_joints")
         return recover_from_ric(self.denormalize(features))
+
+    def to_motion(self, features: Tensor, skeleton) -> tuple[Tensor, Tensor, Tensor]:
+        """Joint positions are the model's output; rotations come from inverse kinematics on `skeleton`."""
+        from ..skeleton import inverse_kinematics
+
+        joints = to_z_up(self.recover_joints(features))
+        rotations, translation = inverse_kinematics(skeleton, joints)
+        return joints, rotations, translation

@@ -13,6 +13,7 @@ import numpy as np
 
 from ..composition import compose
 from ..corpus.actions import ACTIONS
+from ..corpus.quality import foot_skating
 from ..editing import plan_edit, regenerate
 from .reference import RealReference, segment_features
 from .scenarios import Composition
@@ -158,7 +159,8 @@ def distance_to_polyline(points: np.ndarray, polyline: np.ndarray) -> np.ndarray
 
 
 def evaluate_paths(model, steps: int, seed: int = 0, precision: str = "auto", heading: bool = False):
-    """Rows (action, shape, mean distance m, max distance m) for walk and run strips on each path."""
+    """Rows (action, shape, mean distance m, max distance m, foot skating m/s) for walk and run strips
+    on each path."""
     fps = model.config.fps
     frames = int(round(3 * fps))
     rows = []
@@ -172,5 +174,6 @@ def evaluate_paths(model, steps: int, seed: int = 0, precision: str = "auto", he
             pelvis = np.asarray(motion.joints[start - 1: start + frames, 0, :2], np.float64)
             polyline = np.asarray(path) - path[0] + pelvis[0]
             distance = distance_to_polyline(pelvis[1:], polyline)
-            rows.append((action, shape, float(distance.mean()), float(distance.max())))
+            skating = foot_skating(np.asarray(motion.joints[start:start + frames], np.float64), fps)
+            rows.append((action, shape, float(distance.mean()), float(distance.max()), skating))
     return rows
