@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import threading
 import time
+from contextlib import contextmanager
 
 import bpy
 import numpy as np
@@ -20,27 +21,74 @@ from .properties import scene_fps
 from .takes import TakeInfo
 
 
-def show_attribute_colors(screens=None) -> None:
-    """Let Solid-mode 3D views show colour attributes, so the trajectories appear coloured there."""
-    for screen in screens if screens is not None else bpy.data.screens:
-        for area in screen.areas:
-            for space in area.spaces:
-                if space.type == "VIEW_3D" and space.shading.type == "SOLID":
-                    space.shading.color_type = "VERTEX"
+_PREVIOUS_COLOR_TYPE: dict[int, str] = {}  # 3D view → its colour type before show_jerk_colors(on)
+
+
+def show_jerk_colors(space, enable: bool = True) -> None:
+    """Let one 3D view's Solid shading show colour attributes (the jerk colours), or give it back
+    the colour type it had. Only the view the user acts on changes."""
+    shading = space.shading
+    key = space.as_pointer()
+    if enable:
+        if shading.color_type != "VERTEX":
+            _PREVIOUS_COLOR_TYPE[key] = shading.color_type
+        shading.color_type = "VERTEX"
+    else:
+        shading.color_type = _PREVIOUS_COLOR_TYPE.pop(key, "MATERIAL")
+
+
+@contextmanager
+def kept_mode_and_selection(view_layer):
+    """Restore the active object, the selection and the active object's mode (Edit, Pose, …),
+    whatever the body switched (building bones needs Edit mode on the armature)."""
+    active = view_layer.objects.active
+    mode = active.mode if active is not None else "OBJECT"
+    selected = [ob for ob in view_layer.objects if ob.select_get(view_layer=view_layer)]
+    try:
+        yield
+    finally:
+        current = view_layer.objects.active
+        if current is not None and current != active and current.mode != "OBJECT":
+            bpy.ops.object.mode_set(mode="OBJECT")
+        for ob in view_layer.objects:
+            ob.select_set(ob in selected, view_layer=view_layer)
+        if active is not None and active.name in view_layer.objects:
+            view_layer.objects.active = active
+            if active.mode != mode:
+                bpy.ops.object.mode_set(mode=mode)
+
+
+def fit_range(scene) -> bool:
+    """Whether a take sets the scene's frame range: the scene's "Fit Scene Range to Take" option
+    (defaulting to on only for Blender's untouched 1–250); off when the add-on is not registered
+    and the user has set a range."""
+    props = getattr(scene, "flowmdm", None)
+    if props is not None:
+        return props.fit_scene_range
+    return (scene.frame_start, scene.frame_end) == (1, 250)
 
 
 def apply_motion(scene: bpy.types.Scene, motion, *, seed: int | None, skeleton=None,
                  frame_start: int | None = None, show_trajectories: bool = True,
-                 smpl_model_path=None) -> TakeInfo:
+                 smpl_model_path=None, frame_end: int | None = None) -> TakeInfo:
     """Write ``motion`` as a new take on the scene's FlowMDM armature (built on first use).
 
     ``skeleton`` (a model_core Skeleton) shapes a new armature; an existing one keeps its own rest
     joints. A new armature gets a body: the skinned SMPL mesh from ``smpl_model_path`` (the user's
     SMPL file), else a limb-prism proxy.
-    The scene's frame range is set to cover the motion, resampled to the scene's fps.
+    The scene's frame range is set to the take (``frame_start`` to ``frame_end``, the strips' last
+    frame, else the last keyed frame) only when ``fit_range(scene)`` says so. Mode, selection and
+    active object are restored.
     """
     if threading.current_thread() is not threading.main_thread():
         raise RuntimeError("apply_motion writes Blender data: call it from the main thread")
+    with kept_mode_and_selection(bpy.context.view_layer):
+        return _apply_motion(scene, motion, seed, skeleton, frame_start, show_trajectories, smpl_model_path,
+                             frame_end)
+
+
+def _apply_motion(scene, motion, seed, skeleton, frame_start, show_trajectories, smpl_model_path,
+                  frame_end) -> TakeInfo:
     ob = find_armature(scene)
     if ob is None:
         if skeleton is None:
@@ -62,7 +110,7 @@ def apply_motion(scene: bpy.types.Scene, motion, *, seed: int | None, skeleton=N
     n_keys = keyframes.write_pose_action(ob, action, sampled)
     keyframes.write_jerk_channel(ob, action, sampled.frames, keyframes.frame_jerk(motion, sampled))
     keyframe_seconds = time.perf_counter() - began
-    end = int(sampled.frames[-1])
+    end = int(sampled.frames[-1]) if frame_end is None else int(frame_end)
     action["flowmdm_texts"] = json.dumps(list(motion.texts))
     action["flowmdm_frame_range"] = [start, end]
 
@@ -70,7 +118,10 @@ def apply_motion(scene: bpy.types.Scene, motion, *, seed: int | None, skeleton=N
     transitions = trajectories.transition_metrics(motion, frame_start=start, target_fps=fps)
     trajectories.store_transition_metrics(ob, transitions, action)
 
-    scene.frame_start, scene.frame_end = start, end
+    if fit_range(scene):
+        if getattr(scene, "flowmdm", None) is not None:
+            scene.flowmdm.fit_scene_range = True  # pinned: the fitted range is no longer 1–250
+        scene.frame_start, scene.frame_end = start, end
     if show_trajectories:
         import torch
         joints = submodule("skeleton").forward_kinematics(
@@ -79,8 +130,7 @@ def apply_motion(scene: bpy.types.Scene, motion, *, seed: int | None, skeleton=N
         mw = np.array(ob.matrix_world)
         world = joints.numpy() @ RX90 @ mw[:3, :3].T + mw[:3, 3]
         trajectories.build_trajectories(scene, world)
-        show_attribute_colors()
     else:
-        trajectories.remove_trajectories()
+        trajectories.remove_trajectories(scene)
     return TakeInfo(action_name=action.name, number=number, seed=seed, frame_start=start, frame_end=end,
                     transitions=transitions, n_keys=n_keys, keyframe_seconds=keyframe_seconds)

@@ -122,8 +122,9 @@ def apply_result(scene, request: GenerationRequest, result: Result):
     """Write the motion into `scene` as a new take (main thread); returns apply's TakeInfo."""
     from .apply import apply_motion
 
+    last_frame = max(strip.end for strip in request.strips) - 1  # frame_end is inclusive
     info = apply_motion(scene, result.motion, seed=request.seed, frame_start=result.frame_start,
-                        smpl_model_path=request.settings.smpl_model_path)
+                        smpl_model_path=request.settings.smpl_model_path, frame_end=last_frame)
     if scene.flowmdm.new_seed_each_take:
         scene.flowmdm.seed = request.seed + 1
     return info

@@ -154,28 +154,41 @@ def boundary_frames(motion, frame_start: int, target_fps: float) -> list[int]:
 
 
 def set_boundary_markers(scene: bpy.types.Scene, motion, frame_start: int, target_fps: float) -> list:
-    """Replace the markers this extension made before with one per segment start, named by its text."""
+    """Replace the markers this extension made before with one per segment start, named by its text.
+
+    Returns the take's boundaries [(name, frame), ...] (kept on its action for switching takes)."""
     names = [str(text)[:63] for text in motion.texts]
-    return set_markers(scene, list(zip(names, boundary_frames(motion, frame_start, target_fps))))
+    wanted = [[name, frame] for name, frame in zip(names, boundary_frames(motion, frame_start, target_fps))]
+    set_markers(scene, wanted)
+    return wanted
 
 
 def set_markers(scene: bpy.types.Scene, markers: list) -> list:
     """Replace this extension's markers with ``markers`` [(name, frame), ...]; returns what was made.
 
-    Markers the user made are left alone: only those recorded in ``scene["flowmdm_markers"]`` go.
+    Markers are not IDs and cannot carry a tag, so the ones this extension made are recorded in
+    ``scene["flowmdm_markers"]``. A boundary the user has already marked identically (same name and
+    frame) is not marked twice, and only recorded markers are ever removed.
     """
     remove_boundary_markers(scene)
+    existing = {(m.name, m.frame) for m in scene.timeline_markers}
     made = []
     for name, frame in markers:
+        if (name, int(frame)) in existing:
+            continue
         marker = scene.timeline_markers.new(name, frame=int(frame))
         made.append([marker.name, marker.frame])
+        existing.add((marker.name, marker.frame))
     scene[MARKERS_PROPERTY] = json.dumps(made)
     return made
 
 
 def remove_boundary_markers(scene: bpy.types.Scene) -> None:
-    made = {(n, f) for n, f in json.loads(scene.get(MARKERS_PROPERTY, "[]"))}
+    """Remove one marker per recorded (name, frame): a user's identical marker made later survives."""
+    pending = [tuple(entry) for entry in json.loads(scene.get(MARKERS_PROPERTY, "[]"))]
     for marker in list(scene.timeline_markers):
-        if (marker.name, marker.frame) in made:
+        key = (marker.name, marker.frame)
+        if key in pending:
+            pending.remove(key)
             scene.timeline_markers.remove(marker)
     scene[MARKERS_PROPERTY] = "[]"

@@ -18,9 +18,29 @@ class FLOWMDM_PG_strip(bpy.types.PropertyGroup):
     duration: IntProperty(name="Duration", description="Length in scene frames", default=90, min=1)
 
 
+FIT_CHOICE = "fit_scene_range_choice"  # the user's explicit choice, once made
+
+
+def _get_fit_scene_range(self) -> bool:
+    """The user's choice; until there is one, on only for Blender's untouched 1–250 range."""
+    choice = self.get(FIT_CHOICE)
+    if choice is not None:
+        return bool(choice)
+    scene = self.id_data
+    return (scene.frame_start, scene.frame_end) == (1, 250)
+
+
+def _set_fit_scene_range(self, value: bool) -> None:
+    self[FIT_CHOICE] = bool(value)
+
+
 class FLOWMDM_PG_scene(bpy.types.PropertyGroup):
     seed: IntProperty(name="Seed", description="Random seed of the next take", default=42, min=0)
     new_seed_each_take: BoolProperty(name="New Seed Each Take", description="Add one to the seed after every take", default=False)
+    fit_scene_range: BoolProperty(
+        name="Fit Scene Range to Take", get=_get_fit_scene_range, set=_set_fit_scene_range,
+        description="Set the scene's start and end frame to each new take (on by default only while the "
+                    "range is Blender's default 1–250)")
     show_overlay: BoolProperty(name="Show Strips on Timeline", description="Draw the strips as labelled bars over the Timeline", default=True)
     timeline_path: StringProperty(name="Timeline File", subtype='FILE_PATH', default="")
 

@@ -18,8 +18,11 @@ from .armature import as_numpy, skeleton_of
 from .engine import submodule
 from .jerk_colors import BASE_COLORS, jerk_colors
 
-COLLECTION = "FlowMDM Trajectories"
+COLLECTION = "FlowMDM Trajectories"  # the name a new collection gets; it is found by its tag
 MATERIAL = "FlowMDM Jerk"
+# ID property "flowmdm_role" marks what this extension made; a user's namesake is never touched.
+ROLE = "flowmdm_role"
+COLLECTION_ROLE, TRAJECTORY_ROLE, MATERIAL_ROLE = "trajectories", "trajectory", "jerk_material"
 ATTRIBUTE = "jerk_color"
 RING = 8
 # (name, joint index in SMPL order, tube radius in metres)
@@ -66,11 +69,14 @@ def tube_geometry(points: np.ndarray, radius: float, ring: int = RING) -> tuple[
 
 
 def jerk_material() -> bpy.types.Material:
-    """One shared material: Attribute("jerk_color", GEOMETRY) → base colour and emission."""
-    material = bpy.data.materials.get(MATERIAL)
+    """One shared material: Attribute("jerk_color", GEOMETRY) → base colour and emission.
+
+    Found by its tag, so a user's material called "FlowMDM Jerk" is never used or changed."""
+    material = next((m for m in bpy.data.materials if m.get(ROLE) == MATERIAL_ROLE), None)
     if material is not None:
         return material
     material = bpy.data.materials.new(MATERIAL)
+    material[ROLE] = MATERIAL_ROLE
     if material.node_tree is None:  # ≤ 4.x: materials start without nodes (use_nodes is deprecated in 5.0)
         material.use_nodes = True
     nodes, links = material.node_tree.nodes, material.node_tree.links
@@ -86,11 +92,21 @@ def jerk_material() -> bpy.types.Material:
     return material
 
 
+def find_collection(scene: bpy.types.Scene | None = None) -> bpy.types.Collection | None:
+    """The trajectory collection this extension made (by tag): the one in ``scene`` if any, else any."""
+    ours = [c for c in bpy.data.collections if c.get(ROLE) == COLLECTION_ROLE]
+    if scene is not None:
+        in_scene = set(scene.collection.children_recursive)
+        return next((c for c in ours if c in in_scene), ours[0] if ours else None)
+    return ours[0] if ours else None
+
+
 def _collection(scene: bpy.types.Scene) -> bpy.types.Collection:
-    collection = bpy.data.collections.get(COLLECTION)
+    collection = find_collection(scene)
     if collection is None:
         collection = bpy.data.collections.new(COLLECTION)
-    if collection.name not in scene.collection.children:
+        collection[ROLE] = COLLECTION_ROLE
+    if collection not in set(scene.collection.children_recursive):
         scene.collection.children.link(collection)
     return collection
 
@@ -99,6 +115,7 @@ def build_tube(name: str, points: np.ndarray, rgba: np.ndarray, radius: float,
                collection: bpy.types.Collection) -> bpy.types.Object:
     verts, faces = tube_geometry(points, radius)
     mesh = bpy.data.meshes.new(name)
+    mesh[ROLE] = TRAJECTORY_ROLE
     mesh.vertices.add(len(verts))
     mesh.vertices.foreach_set("co", verts.astype(np.float32).ravel())
     mesh.loops.add(faces.size)
@@ -114,20 +131,22 @@ def build_tube(name: str, points: np.ndarray, rgba: np.ndarray, radius: float,
     mesh.shade_smooth()
     mesh.update()
     ob = bpy.data.objects.new(name, mesh)
+    ob[ROLE] = TRAJECTORY_ROLE
     collection.objects.link(ob)
     ob.hide_select = True  # a guide, not something to grab by accident while animating
     return ob
 
 
-def remove_trajectories() -> None:
-    """Delete the trajectory objects and their meshes (the collection stays for the user's layout)."""
-    collection = bpy.data.collections.get(COLLECTION)
+def remove_trajectories(scene: bpy.types.Scene | None = None) -> None:
+    """Delete the trajectory objects and meshes this extension made (by tag); the collection stays
+    for the user's layout, and anything the user put in it stays too."""
+    collection = find_collection(scene)
     if collection is None:
         return
-    for ob in list(collection.objects):
+    for ob in [ob for ob in collection.objects if ob.get(ROLE) == TRAJECTORY_ROLE]:
         mesh = ob.data
         bpy.data.objects.remove(ob)
-        if mesh is not None and mesh.users == 0:
+        if mesh is not None and mesh.users == 0 and mesh.get(ROLE) == TRAJECTORY_ROLE:
             bpy.data.meshes.remove(mesh)
 
 
@@ -140,7 +159,7 @@ def trajectory_jerk(joints: np.ndarray) -> np.ndarray:
 
 def build_trajectories(scene: bpy.types.Scene, joints: np.ndarray) -> list[bpy.types.Object]:
     """Replace the trajectories with new ones for ``joints`` [K, ≥22, 3] (Z-up world, one per scene frame)."""
-    remove_trajectories()
+    remove_trajectories(scene)
     joints = as_numpy(joints)
     if len(joints) < 2:
         return []
@@ -189,7 +208,7 @@ def refresh_trajectories(source, scene: bpy.types.Scene | None = None) -> list[b
     if isinstance(source, bpy.types.Object):
         ad = source.animation_data
         if ad is None or ad.action is None:
-            remove_trajectories()
+            remove_trajectories(scene)
             return []
         start, end = (int(round(f)) for f in ad.action.frame_range)
         source = armature_joints(source, start, end)

@@ -1,6 +1,6 @@
 """Switch between takes; show, hide and refresh the jerk-coloured trajectories."""
 import bpy
-from bpy.props import StringProperty
+from bpy.props import BoolProperty, StringProperty
 
 
 def _armature(context):
@@ -27,7 +27,7 @@ class FLOWMDM_OT_take_set(bpy.types.Operator):
         except ValueError as error:
             self.report({'ERROR'}, str(error))
             return {'CANCELLED'}
-        if bpy.data.collections.get(trajectories.COLLECTION) is not None:
+        if trajectories.find_collection(context.scene) is not None:
             trajectories.refresh_trajectories(ob, context.scene)
         return {'FINISHED'}
 
@@ -57,7 +57,7 @@ class FLOWMDM_OT_trajectories_toggle(bpy.types.Operator):
 
     def execute(self, context):
         from ..flowmdm_blender import trajectories
-        collection = bpy.data.collections.get(trajectories.COLLECTION)
+        collection = trajectories.find_collection(context.scene)
         if collection is None or not collection.objects:
             if _armature(context) is None:
                 self.report({'ERROR'}, "Nothing to show: generate a take first")
@@ -69,4 +69,26 @@ class FLOWMDM_OT_trajectories_toggle(bpy.types.Operator):
         return {'FINISHED'}
 
 
-CLASSES = (FLOWMDM_OT_take_set, FLOWMDM_OT_trajectories_refresh, FLOWMDM_OT_trajectories_toggle)
+class FLOWMDM_OT_show_jerk_colors(bpy.types.Operator):
+    """Show the jerk colours in this 3D view (Solid shading colours by attribute), or give the view back its colour type"""
+    bl_idname = "flowmdm.show_jerk_colors"
+    bl_label = "Show Jerk Colours in This View"
+
+    enable: BoolProperty(name="Show", default=True)
+
+    @classmethod
+    def poll(cls, context):
+        space = context.space_data
+        if space is None or space.type != 'VIEW_3D':
+            cls.poll_message_set("Run it from a 3D View: it changes that view only")
+            return False
+        return True
+
+    def execute(self, context):
+        from ..flowmdm_blender.apply import show_jerk_colors
+        show_jerk_colors(context.space_data, self.enable)
+        return {'FINISHED'}
+
+
+CLASSES = (FLOWMDM_OT_take_set, FLOWMDM_OT_trajectories_refresh, FLOWMDM_OT_trajectories_toggle,
+           FLOWMDM_OT_show_jerk_colors)

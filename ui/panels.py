@@ -100,6 +100,11 @@ def draw_jerk(layout, context):
     from ..flowmdm_blender.trajectories import read_transition_metrics
     layout.operator("flowmdm.trajectories_refresh", icon='CURVE_PATH')
     layout.operator("flowmdm.trajectories_toggle", icon='HIDE_OFF')
+    space = context.space_data
+    if space is not None and space.type == 'VIEW_3D':
+        shown = space.shading.color_type == 'VERTEX'
+        layout.operator("flowmdm.show_jerk_colors", icon='COLOR',
+                        text="Back to Previous Colours" if shown else "Show Jerk Colours in This View").enable = not shown
     ob = find_armature(context.scene)
     metrics = read_transition_metrics(ob) if ob is not None else []
     if not metrics:
