@@ -86,11 +86,20 @@ def read_strips(scene) -> list[Strip]:
 
 
 def write_strips(scene, strips: list[Strip], active: int | None = None) -> None:
-    """Replace the scene's strip list (the list order is kept)."""
-    items = scene.flowmdm_strips
+    """Replace the scene's strip list (the list order is kept); all or nothing: if any value cannot
+    be stored, the list is put back as it was and the error raised."""
+    previous = read_strips(scene)
+    try:
+        _fill(scene.flowmdm_strips, strips)
+    except Exception:
+        _fill(scene.flowmdm_strips, previous)
+        raise
+    if active is not None:
+        scene.flowmdm_strip_index = max(0, min(active, len(strips) - 1))
+
+
+def _fill(items, strips: list[Strip]) -> None:
     items.clear()
     for strip in strips:
         item = items.add()
         item.text, item.start, item.duration = strip.text, strip.start, strip.duration
-    if active is not None:
-        scene.flowmdm_strip_index = max(0, min(active, len(strips) - 1))

@@ -12,27 +12,35 @@ from .strips import Strip, to_model_frames, to_scene_frames
 TimelineFormatError = submodule("timeline").TimelineError
 
 
+INT32_MIN, INT32_MAX = -(2**31), 2**31 - 1  # the range of Blender's int properties
+
+
 def read_timeline_file(path: str, scene_fps: float, default_model_fps: float, scene_start: int = 1) -> list[Strip]:
-    """Strips in scene frames from a timeline JSON file.
+    """Strips in scene frames from a timeline JSON file; the whole file is checked before anything
+    is returned, so a caller that writes only on success never loses its strips.
 
     Without `"start"`, the segments are laid end to end from `scene_start`; without `"fps"`, the
     lengths are taken to be at `default_model_fps` (the selected model's rate).
     """
-    return _strips(submodule("timeline").load_timeline(path), scene_fps, default_model_fps, scene_start)
+    return _strips(submodule("timeline").load_timeline(path), scene_fps, default_model_fps, scene_start, str(path))
 
 
 def strips_from_dict(data, scene_fps: float, default_model_fps: float, scene_start: int = 1,
                      source: str = "timeline") -> list[Strip]:
-    return _strips(submodule("timeline").parse_timeline(data, source), scene_fps, default_model_fps, scene_start)
+    return _strips(submodule("timeline").parse_timeline(data, source), scene_fps, default_model_fps, scene_start,
+                   source)
 
 
-def _strips(timeline, scene_fps: float, default_model_fps: float, scene_start: int) -> list[Strip]:
+def _strips(timeline, scene_fps: float, default_model_fps: float, scene_start: int, source: str) -> list[Strip]:
     fps = float(timeline.fps or default_model_fps)
     strips = []
     frame = scene_start
     for i, (text, length) in enumerate(timeline.segments):
         duration = to_scene_frames(length, scene_fps, fps)
         start = scene_start + round(timeline.starts[i] * scene_fps / fps) if timeline.starts is not None else frame
+        if not (INT32_MIN <= start and start + duration <= INT32_MAX):
+            raise TimelineFormatError(f"{source}: segment {i + 1} ({text!r}) ends past frame {INT32_MAX} at "
+                                      f"{scene_fps:g} fps; shorten the timeline or its starts")
         strips.append(Strip(text=text.strip(), start=start, duration=duration))
         frame = start + duration
     return strips

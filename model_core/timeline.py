@@ -7,8 +7,16 @@ project: "start" (frame where each segment starts, for editors that place strips
 from __future__ import annotations
 
 import json
+import math
+import unicodedata
 from dataclasses import dataclass
 from pathlib import Path
+
+INT32_MAX = 2**31 - 1  # Blender's frame and int property range
+FPS_RANGE = (1.0, 240.0)
+# Characters a text loses: controls (NUL included), format characters (zero-width space/joiners,
+# BOM, bidi marks) and lone surrogates, which Blender's strings cannot hold.
+DROPPED_CATEGORIES = {"Cc", "Cf", "Cs"}
 
 
 class TimelineError(ValueError):
@@ -26,6 +34,12 @@ def _whole_number(value) -> bool:
     return isinstance(value, int) and not isinstance(value, bool)
 
 
+def clean_text(text: str) -> str:
+    """``text`` without control, zero-width and surrogate characters, whitespace runs as one space."""
+    kept = "".join(" " if c.isspace() else c for c in text if c.isspace() or unicodedata.category(c) not in DROPPED_CATEGORIES)
+    return " ".join(kept.split())
+
+
 def parse_timeline(data, source: str = "timeline") -> Timeline:
     """Validate a decoded timeline object; TimelineError says which key or segment is wrong."""
     if not isinstance(data, dict):
@@ -41,22 +55,39 @@ def parse_timeline(data, source: str = "timeline") -> Timeline:
         raise TimelineError(f"{source}: 'text' has {len(texts)} entries but 'lengths' has {len(lengths)}")
     if not texts:
         raise TimelineError(f"{source}: the timeline has no segments")
+    cleaned = []
     for i, (text, length) in enumerate(zip(texts, lengths), start=1):
         if not isinstance(text, str) or not text.strip():
-            raise TimelineError(f"{source}: segment {i} needs a non-empty text string, got {text!r}")
+            raise TimelineError(f"{source}: segment {i} needs a non-empty text string, got {_short(text)}")
+        text = clean_text(text)
+        if not text:
+            raise TimelineError(f"{source}: segment {i} has no printable text (only control or zero-width "
+                                "characters): describe the action")
         if not _whole_number(length) or length <= 0:
             raise TimelineError(f"{source}: segment {i} ({text!r}) length must be a positive whole "
-                                f"number of frames, got {length!r}")
+                                f"number of frames, got {_short(length)}")
+        if length > INT32_MAX:
+            raise TimelineError(f"{source}: segment {i} ({text!r}) length must be at most {INT32_MAX} frames")
+        cleaned.append(text)
     starts = data.get("start")
     if starts is not None:
         if not isinstance(starts, list) or len(starts) != len(texts):
             raise TimelineError(f"{source}: 'start' must list one frame per segment ({len(texts)})")
         if not all(_whole_number(s) and s >= 0 for s in starts):
             raise TimelineError(f"{source}: 'start' frames must be whole numbers ≥ 0")
+        if any(s + n > INT32_MAX for s, n in zip(starts, lengths)):
+            raise TimelineError(f"{source}: 'start' plus length must stay within {INT32_MAX} frames")
     fps = data.get("fps")
-    if fps is not None and (isinstance(fps, bool) or not isinstance(fps, (int, float)) or fps <= 0):
-        raise TimelineError(f"{source}: 'fps' must be a positive number, got {fps!r}")
-    return Timeline(list(zip(texts, lengths)), starts, fps)
+    if fps is not None and (isinstance(fps, bool) or not isinstance(fps, (int, float)) or not math.isfinite(fps)
+                            or not FPS_RANGE[0] <= fps <= FPS_RANGE[1]):
+        raise TimelineError(f"{source}: 'fps' must be a finite number from 1 to 240, got {_short(fps)}")
+    return Timeline(list(zip(cleaned, lengths)), starts, fps)
+
+
+def _short(value, limit: int = 40) -> str:
+    """A value for a one-line message: repr, cut to ``limit`` characters."""
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit - 1] + "…"
 
 
 def load_timeline(path: str | Path) -> Timeline:
@@ -64,10 +95,19 @@ def load_timeline(path: str | Path) -> Timeline:
     if not path.is_file():
         raise TimelineError(f"timeline file not found: {path}")
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as error:
-        raise TimelineError(f"{path}: not valid JSON ({error})") from None
+        data = json.loads(path.read_text(encoding="utf-8-sig"))  # a BOM (Windows editors) is fine
+    except RecursionError:
+        raise TimelineError(f"{path}: nested deeper than a timeline can be; expected "
+                            "{\"text\": [...], \"lengths\": [...]}") from None
+    except (ValueError, UnicodeDecodeError) as error:  # JSONDecodeError, and ints past Python's digit limit
+        raise TimelineError(f"{path}: not valid JSON ({_one_line(error)})") from None
+    except OSError as error:
+        raise TimelineError(f"{path}: cannot be read ({error.strerror or error})") from None
     return parse_timeline(data, str(path))
+
+
+def _one_line(error: BaseException) -> str:
+    return " ".join(str(error).split())[:200]
 
 
 def read_timeline(path: str | Path) -> list[tuple[str, int]]:

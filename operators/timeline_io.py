@@ -27,12 +27,12 @@ class FLOWMDM_OT_timeline_import(bpy.types.Operator, ImportHelper):
     def execute(self, context):
         from ..flowmdm_blender import timeline_io
         scene = context.scene
-        try:
+        try:  # the whole file is read and checked before the strips are replaced (all or nothing)
             strips = timeline_io.read_timeline_file(self.filepath, scene_fps(scene), _model_fps(context), scene.frame_start)
-        except ValueError as error:
-            self.report({'ERROR'}, str(error))
+            write_strips(scene, strips, 0)
+        except (ValueError, OverflowError, TypeError) as error:
+            self.report({'ERROR'}, " ".join(str(error).split()) or type(error).__name__)
             return {'CANCELLED'}
-        write_strips(scene, strips, 0)
         self.report({'INFO'}, f"Imported {len(strips)} strips")
         return {'FINISHED'}
 
