@@ -7,11 +7,12 @@
 """
 from __future__ import annotations
 
+import json
 import os
 from dataclasses import dataclass
 from typing import Callable
 
-from . import jobs, model_cache
+from . import jobs, model_cache, provenance
 from .engine import submodule
 from .strips import Strip, TrainedRange, has_errors, model_segments, validate
 
@@ -30,6 +31,8 @@ class Settings:
     bpe_fraction: float | None = None
     dataset_hint: str = "procedural"
     smpl_model_path: str | None = None  # the user's SMPL/SMPL-H file: exact rest joints and a body mesh
+    sampler: str = "ddpm"
+    precision: str = "auto"
 
 
 @dataclass
@@ -39,6 +42,7 @@ class GenerationRequest:
     seed: int
     settings: Settings
     scene_name: str = ""
+    reproduces: str = ""  # the take this request re-runs (Reproduce Take), else ""
 
 
 def bundled_checkpoint() -> str:
@@ -100,10 +104,33 @@ def snapshot_request(scene, settings: Settings) -> GenerationRequest:
                              settings=settings, scene_name=scene.name)
 
 
+def request_from_take(action, scene) -> GenerationRequest:
+    """A request that re-runs a take with the settings it recorded; ValueError when it cannot."""
+    from . import provenance
+    record = provenance.read(action)
+    if record is None:
+        raise ValueError(f"Take '{action.name}' has no record of its settings (made before records were kept).")
+    path = record["checkpoint"]
+    if not os.path.isfile(path):
+        raise ValueError(f"Take '{action.name}' was made with {path}, which is not there any more.")
+    if provenance.checkpoint_sha256(path) != record["checkpoint_sha256"]:
+        raise ValueError(f"{path} has changed since take '{action.name}' was made: its motion cannot be reproduced.")
+    texts = json.loads(record["strip_texts"])
+    strips = [Strip(text, start, length) for text, start, length in
+              zip(texts, record["strip_starts"], record["strip_lengths"])]
+    settings = Settings(checkpoint=path, clip_path=record["clip_path"] or None, device=record["device"],
+                        steps=record["steps"], guidance=record["guidance"], bpe_fraction=record["bpe_fraction"],
+                        smpl_model_path=record["smpl_model_path"] or None, sampler=record["sampler"],
+                        precision=record["precision"])
+    return GenerationRequest(strips=strips, scene_fps=record["scene_fps"], seed=record["seed"], settings=settings,
+                             scene_name=scene.name, reproduces=action.name)
+
+
 @dataclass
 class Result:
     motion: object  # model_core.composition.Motion
     frame_start: int  # scene frame of the first strip
+    provenance: dict | None = None  # provenance.describe(...) of this run
 
 
 def run_request(request: GenerationRequest, progress: Callable[[int, int], None] | None = None, cancel=None) -> Result:
@@ -112,30 +139,50 @@ def run_request(request: GenerationRequest, progress: Callable[[int, int], None]
     device = model_cache.resolve_device(settings.device)
     model = model_cache.get_model(settings.checkpoint, settings.clip_path, device)
     segments, frame_start = model_segments(request.strips, request.scene_fps, model.config.fps)
-    motion = submodule("composition").compose(
-        model, segments, steps=settings.steps, guidance=settings.guidance, bpe_fraction=settings.bpe_fraction,
-        seed=request.seed, device=device, progress=progress, cancel=cancel)
-    return Result(motion=motion, frame_start=frame_start)
+    config = model.config
+    guidance = config.guidance if settings.guidance is None else settings.guidance
+    if config.cond_mask_prob == 0:
+        guidance = 1.0  # trained without text dropout: compose fixes it at 1, the record says so
+    bpe_fraction = config.bpe_fraction if settings.bpe_fraction is None else settings.bpe_fraction
+    precision = submodule("precision").resolve_precision(settings.precision, device).name
+    composition = submodule("composition")
+    try:
+        motion = composition.compose(
+            model, segments, steps=settings.steps, guidance=guidance, bpe_fraction=bpe_fraction,
+            seed=request.seed, device=device, precision=precision, sampler=settings.sampler,
+            progress=progress, cancel=cancel)
+    except composition.Cancelled:
+        raise Cancelled("generation cancelled") from None
+    record = provenance.describe(settings, request.strips, request.scene_fps, request.seed, guidance=guidance,
+                                 bpe_fraction=bpe_fraction, precision=precision, device=str(device))
+    return Result(motion=motion, frame_start=frame_start, provenance=record)
 
 
 def apply_result(scene, request: GenerationRequest, result: Result):
     """Write the motion into `scene` as a new take (main thread); returns apply's TakeInfo."""
+    import bpy
+
     from .apply import apply_motion
 
     last_frame = max(strip.end for strip in request.strips) - 1  # frame_end is inclusive
     info = apply_motion(scene, result.motion, seed=request.seed, frame_start=result.frame_start,
                         smpl_model_path=request.settings.smpl_model_path, frame_end=last_frame)
-    if scene.flowmdm.new_seed_each_take:
-        scene.flowmdm.seed = request.seed + 1
+    if result.provenance is not None:
+        provenance.write(bpy.data.actions[info.action_name], result.provenance)
+    if request.reproduces:
+        return info  # a re-run leaves the scene's next seed alone
+    scene.flowmdm.seed = request.seed + 1 if scene.flowmdm.new_seed_each_take else request.seed
     return info
 
 
-def cancelled_error() -> type[BaseException]:
-    return submodule("composition").Cancelled
+class Cancelled(Exception):
+    """The run stopped at the user's request (composition's Cancelled, without importing torch)."""
 
 
-def generate_blocking(scene, settings: Settings, on_progress: Callable[[jobs.Progress], None] | None = None):
-    """Snapshot, compose and apply on this thread (background mode, tests, batch); returns TakeInfo."""
-    request = snapshot_request(scene, settings)
+def generate_blocking(scene, settings: Settings, on_progress: Callable[[jobs.Progress], None] | None = None,
+                      request: GenerationRequest | None = None):
+    """Snapshot (or take ``request``), compose and apply on this thread (background mode, tests,
+    batch); returns TakeInfo."""
+    request = request or snapshot_request(scene, settings)
     result = jobs.run_blocking(lambda progress, cancel: run_request(request, progress, cancel), on_progress)
     return apply_result(scene, request, result)

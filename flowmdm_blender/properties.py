@@ -34,9 +34,28 @@ def _set_fit_scene_range(self, value: bool) -> None:
     self[FIT_CHOICE] = bool(value)
 
 
+SEED_VALUE = "seed_value"  # the scene's own seed, once it has one
+
+
+def _get_seed(self) -> int:
+    """The scene's seed; a scene that never had one shows (and uses) the preferences' seed."""
+    if SEED_VALUE in self:
+        return int(self[SEED_VALUE])
+    from .preferences import get
+    prefs = get()
+    return int(prefs.default_seed) if prefs is not None else 42
+
+
+def _set_seed(self, value: int) -> None:
+    self[SEED_VALUE] = int(value)
+
+
 class FLOWMDM_PG_scene(bpy.types.PropertyGroup):
-    seed: IntProperty(name="Seed", description="Random seed of the next take", default=42, min=0)
-    new_seed_each_take: BoolProperty(name="New Seed Each Take", description="Add one to the seed after every take", default=False)
+    seed: IntProperty(name="Seed", description="Random seed of the next take (a new scene starts at the "
+                      "preferences' seed)", min=0, get=_get_seed, set=_set_seed)
+    new_seed_each_take: BoolProperty(name="New Seed Each Take", default=True,
+                                     description="Add one to the seed after every take, so each take is a new motion "
+                                                 "(off: every take uses the same seed)")
     fit_scene_range: BoolProperty(
         name="Fit Scene Range to Take", get=_get_fit_scene_range, set=_set_fit_scene_range,
         description="Set the scene's start and end frame to each new take (on by default only while the "

@@ -94,3 +94,24 @@ def set_active_take(ob: bpy.types.Object, action: bpy.types.Action) -> None:
     if "flowmdm_markers" in action:
         for scene in ob.users_scene:
             keyframes.set_markers(scene, json.loads(action["flowmdm_markers"]))
+
+
+def delete_take(ob: bpy.types.Object, action: bpy.types.Action) -> bpy.types.Action | None:
+    """Remove a generated take of ``ob`` (only that action); returns the take now active, if any.
+
+    An action the user made (kept as take 0) or anything that is not this armature's take is refused:
+    the add-on deletes only what it created. Deleting the active take switches to the latest other.
+    """
+    if action.get(OWNER) != ob.get("flowmdm_id") or int(action.get(TAKE_NUMBER, 0)) <= 0:
+        raise ValueError(f"'{action.name}' is not a generated take of {ob.name!r}: only those can be deleted.")
+    was_active = active_take(ob) == action
+    remaining = [a for a in list_takes(ob) if a != action]
+    if was_active:
+        if ob.animation_data is not None:
+            ob.animation_data.action = None
+        for scene in ob.users_scene:
+            keyframes.remove_boundary_markers(scene)
+    bpy.data.actions.remove(action)
+    if was_active and remaining:
+        set_active_take(ob, remaining[-1])
+    return active_take(ob)

@@ -12,10 +12,12 @@ def register() -> None:
         bpy.utils.register_class(cls)
     bpy.app.handlers.load_pre.append(generate.stop_all_workers)
     bpy.app.handlers.load_post.append(generate.reset_job_state)
+    generate.register_keymap()
 
 
 def unregister() -> None:
     generate.stop_all_workers()
+    generate.unregister_keymap()
     for handlers, handler in ((bpy.app.handlers.load_pre, generate.stop_all_workers),
                               (bpy.app.handlers.load_post, generate.reset_job_state)):
         if handler in handlers:

@@ -1,21 +1,22 @@
-"""Generate a take from the strips: a worker thread composes, a modal timer applies the result.
+"""Generate a take from the strips: a worker thread composes, a bpy.app.timers callback applies the result.
 
-invoke() snapshots the scene and starts the worker; modal() drains its queue on each 0.1 s TIMER
-event, shows progress, and applies the result on the main thread. ESC or the Cancel operator stops
-the worker between denoising steps and leaves the scene untouched. execute() (background mode,
-scripts, batch) runs the same steps synchronously.
+invoke() snapshots the scene, starts the worker and registers a timer; the operator then finishes, so
+no modal handler runs during the generation (Blender defers autosave while any window modal operator
+runs: wm_autosave_timer retries every 10 ms until it ends, and a run can take minutes). The timer
+drains the worker's queue every 0.1 s, shows progress and applies the result on the main thread,
+then pushes one undo step. Esc (a keymap item, active only while a job runs) or the Cancel button
+stops the worker between denoising steps and leaves the scene untouched. execute() (background
+mode, scripts, batch) runs the same steps synchronously. Nothing here imports torch: the worker does.
 """
 import bpy
 from bpy.app.handlers import persistent
-from bpy.props import BoolProperty
+from bpy.props import BoolProperty, StringProperty
 
 from ..flowmdm_blender import jobs, preferences
 
 TIMER_INTERVAL_S = 0.1
-RUNNERS = []  # running workers (plain objects, not operators): Cancel and unregister() stop them
-# Running modal operators. Without an event loop (background mode) nothing calls modal(), so a
-# scripted driver that asked for `interactive=True` finds the operator here and pumps it itself.
-MODAL = []
+JOBS = []  # running GenerationJobs: Cancel, Esc, file load and unregister() stop them
+ADDON_KEYMAPS = []
 
 
 def _settings(context):
@@ -23,134 +24,169 @@ def _settings(context):
     return generate.settings_from_preferences(preferences.get(context))
 
 
-def _job_state(context):
-    return context.window_manager.flowmdm_job
+def _job_state(context=None):
+    return (context or bpy.context).window_manager.flowmdm_job
 
 
 def _reset_job(job, status=""):
     job.running, job.progress, job.step, job.total, job.seconds_left, job.status = False, 0.0, 0, 0, -1.0, status
 
 
-def _report_error(op, context, error: BaseException) -> None:
-    message = str(error) or type(error).__name__
-    _job_state(context).error = message
-    op.report({'ERROR'}, message)
+def _report_error(report, error: BaseException) -> None:
+    message = " ".join(str(error).split()) or type(error).__name__
+    _job_state().error = message
+    report({'ERROR'}, message)
 
 
-def _redraw(context) -> None:
-    for window in context.window_manager.windows:
+def _redraw() -> None:
+    for window in bpy.context.window_manager.windows:
         for area in window.screen.areas:
             if area.type in {'VIEW_3D', 'DOPESHEET_EDITOR', 'PREFERENCES', 'STATUSBAR'}:
                 area.tag_redraw()
 
 
+def _console_report(kind, message) -> None:
+    """A timer has no operator to report through: the panel shows the job state, the console the rest."""
+    print(f"FlowMDM: {message}")
+
+
+def _request(context, reproduce_take: str):
+    from ..flowmdm_blender import generate
+    if reproduce_take:
+        action = bpy.data.actions.get(reproduce_take)
+        if action is None:
+            raise ValueError(f"No take named '{reproduce_take}'")
+        return generate.request_from_take(action, context.scene)
+    return generate.snapshot_request(context.scene, _settings(context))
+
+
+def _push_undo(message: str) -> None:
+    """One undo step for the take written by the timer (operators push theirs when they finish)."""
+    if not bpy.app.background:
+        try:
+            bpy.ops.ed.undo_push(message=message)
+        except RuntimeError:  # no window to push from (a file is loading): the take is still there
+            pass
+
+
+class GenerationJob:
+    """One background generation: the worker, and the timer callback that follows it."""
+
+    def __init__(self, request):
+        from ..flowmdm_blender import generate
+        self.request = request
+        self.runner = jobs.JobRunner(lambda progress, cancel: generate.run_request(request, progress, cancel),
+                                     generate.Cancelled)
+        self.timer = self.tick  # one bound method: bpy.app.timers knows a callback by identity
+
+    def start(self) -> "GenerationJob":
+        self.runner.start()
+        JOBS.append(self)
+        bpy.app.timers.register(self.timer, first_interval=TIMER_INTERVAL_S)
+        return self
+
+    def tick(self) -> float | None:
+        """Timer callback: progress while the worker runs; apply or report at the end (then None)."""
+        latest, final = self.runner.drain()
+        job = _job_state()
+        if latest is not None and not self.runner.cancel_event.is_set():
+            job.step, job.total, job.progress = latest.step, latest.total, latest.fraction
+            left = latest.seconds_left
+            job.seconds_left = -1.0 if left is None else left
+            job.status = f"Step {latest.step}/{latest.total}" + ("" if left is None else f" · {left:.0f} s left")
+        _redraw()
+        if final is None:
+            return TIMER_INTERVAL_S
+        self.stop()
+        if isinstance(final, jobs.Stopped):
+            _reset_job(job, "Cancelled: the scene is unchanged")
+        elif isinstance(final, jobs.Failed):
+            _reset_job(job)
+            print(final.traceback)
+            _report_error(_console_report, final.error)
+        else:
+            self.apply(final.result)
+        return None
+
+    def apply(self, result) -> None:
+        from ..flowmdm_blender import generate
+        job = _job_state()
+        scene = bpy.data.scenes.get(self.request.scene_name)
+        if scene is None:
+            _reset_job(job)
+            _report_error(_console_report, RuntimeError(f"Scene '{self.request.scene_name}' was removed during generation."))
+            return
+        if _write_take(_console_report, lambda: generate.apply_result(scene, self.request, result)):
+            _push_undo("Generate Motion")
+
+    def stop(self) -> None:
+        if self in JOBS:
+            JOBS.remove(self)
+        if bpy.app.timers.is_registered(self.timer):
+            bpy.app.timers.unregister(self.timer)
+
+
+def _write_take(report, write_take) -> bool:
+    """Write the take on the main thread; an error is shown to the user, never swallowed."""
+    job = _job_state()
+    try:
+        name = write_take().action_name
+    except Exception as error:
+        _reset_job(job)
+        _report_error(report, error)
+        return False
+    _reset_job(job, f"{name} written")
+    report({'INFO'}, job.status)
+    return True
+
+
 class FLOWMDM_OT_generate(bpy.types.Operator):
-    """Compose motion for the strips with FlowMDM and key it as a new take (ESC cancels)"""
+    """Compose motion for the strips with FlowMDM and key it as a new take (Esc or Cancel stops it)"""
     bl_idname = "flowmdm.generate"
     bl_label = "Generate Motion"
-    bl_options = {'REGISTER', 'UNDO'}
+    # No REGISTER: Repeat Last would re-run a whole generation on the UI thread. No UNDO either: the
+    # take is written later by the timer, which pushes its own undo step.
+    bl_options = set()
 
     interactive: BoolProperty(
         name="Interactive", options={'HIDDEN', 'SKIP_SAVE'}, default=False,
-        description="Use the worker thread and modal timer even in background mode (scripted drivers, tests)")
+        description="Use the worker thread and timer even in background mode (scripted drivers, tests)")
+    reproduce_take: StringProperty(
+        name="Reproduce Take", options={'HIDDEN', 'SKIP_SAVE'}, default="",
+        description="Re-run this take with the settings it recorded instead of the current strips")
 
     @classmethod
     def poll(cls, context):
-        return context.scene is not None and not RUNNERS
+        return context.scene is not None and not JOBS
 
     def execute(self, context):
         if self.interactive:
             return self.invoke(context, None)
         from ..flowmdm_blender import generate
         _job_state(context).error = ""
-        return self._finish(context, lambda: generate.generate_blocking(context.scene, _settings(context)))
+        try:
+            request = _request(context, self.reproduce_take)
+        except ValueError as error:
+            _report_error(self.report, error)
+            return {'CANCELLED'}
+        written = _write_take(self.report, lambda: generate.generate_blocking(context.scene, request.settings,
+                                                                              request=request))
+        if written:
+            _push_undo("Generate Motion")
+        return {'FINISHED'} if written else {'CANCELLED'}
 
     def invoke(self, context, event):
-        from ..flowmdm_blender import generate
         job = _job_state(context)
         job.error = ""
         try:
-            self._request = generate.snapshot_request(context.scene, _settings(context))
-            cancelled = generate.cancelled_error()
+            request = _request(context, self.reproduce_take)
         except Exception as error:
-            _report_error(self, context, error)
+            _report_error(self.report, error)
             return {'CANCELLED'}
-        request = self._request
-        self._runner = jobs.JobRunner(lambda progress, cancel: generate.run_request(request, progress, cancel),
-                                      cancelled).start()
+        GenerationJob(request).start()
         _reset_job(job, "Loading model…")
         job.running = True
-        wm = context.window_manager
-        self._timer = wm.event_timer_add(TIMER_INTERVAL_S, window=context.window)
-        wm.modal_handler_add(self)
-        RUNNERS.append(self._runner)
-        MODAL.append(self)
-        return {'RUNNING_MODAL'}
-
-    def modal(self, context, event):
-        if event.type == 'ESC' and event.value in {'PRESS', 'NOTHING'}:
-            self._runner.cancel()
-            _job_state(context).status = "Cancelling…"
-            return {'RUNNING_MODAL'}
-        if event.type != 'TIMER':
-            return {'PASS_THROUGH'}
-        latest, final = self._runner.drain()
-        job = _job_state(context)
-        if latest is not None and not self._runner.cancel_event.is_set():
-            job.step, job.total, job.progress = latest.step, latest.total, latest.fraction
-            left = latest.seconds_left
-            job.seconds_left = -1.0 if left is None else left
-            job.status = f"Step {latest.step}/{latest.total}" + ("" if left is None else f" · {left:.0f} s left")
-        _redraw(context)
-        if final is None:
-            return {'RUNNING_MODAL'}
-        self._stop(context)
-        if isinstance(final, jobs.Stopped):
-            _reset_job(job, "Cancelled: the scene is unchanged")
-            self.report({'WARNING'}, job.status)
-            return {'CANCELLED'}
-        if isinstance(final, jobs.Failed):
-            _reset_job(job)
-            print(final.traceback)
-            _report_error(self, context, final.error)
-            return {'CANCELLED'}
-        return self._apply(context, final.result)
-
-    def _apply(self, context, result):
-        from ..flowmdm_blender import generate
-        job = _job_state(context)
-        scene = bpy.data.scenes.get(self._request.scene_name)
-        if scene is None:
-            _reset_job(job)
-            _report_error(self, context, RuntimeError(f"Scene '{self._request.scene_name}' was removed during generation."))
-            return {'CANCELLED'}
-        return self._finish(context, lambda: generate.apply_result(scene, self._request, result))
-
-    def _finish(self, context, write_take):
-        """Write the take on the main thread; an error is shown to the user, never swallowed."""
-        job = _job_state(context)
-        try:
-            name = write_take().action_name
-        except Exception as error:
-            _reset_job(job)
-            _report_error(self, context, error)
-            return {'CANCELLED'}
-        _reset_job(job, f"{name} written")
-        self.report({'INFO'}, job.status)
         return {'FINISHED'}
-
-    def _stop(self, context):
-        context.window_manager.event_timer_remove(self._timer)
-        if self._runner in RUNNERS:
-            RUNNERS.remove(self._runner)
-        if self in MODAL:
-            MODAL.remove(self)
-
-    def cancel(self, context):
-        """Blender ends the operator (window closed, file loaded): stop the worker, keep the scene."""
-        self._runner.cancel()
-        self._stop(context)
-        _reset_job(_job_state(context), "Cancelled")
 
 
 class FLOWMDM_OT_cancel(bpy.types.Operator):
@@ -160,11 +196,11 @@ class FLOWMDM_OT_cancel(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        return bool(RUNNERS)
+        return bool(JOBS)  # otherwise Esc passes through to Blender's own keymaps
 
     def execute(self, context):
-        for runner in RUNNERS:
-            runner.cancel()
+        for generation in JOBS:
+            generation.runner.cancel()
         _job_state(context).status = "Cancelling…"
         return {'FINISHED'}
 
@@ -172,11 +208,11 @@ class FLOWMDM_OT_cancel(bpy.types.Operator):
 @persistent
 def stop_all_workers(*_args) -> None:
     """Cancel and join every worker (unregister, file load): threads must not outlive their scene."""
-    for runner in list(RUNNERS):
-        runner.cancel()
-        runner.join(timeout=30)
-    RUNNERS.clear()
-    MODAL.clear()
+    for generation in list(JOBS):
+        generation.runner.cancel()
+        generation.runner.join(timeout=30)
+        generation.stop()
+    JOBS.clear()
 
 
 @persistent
@@ -185,6 +221,21 @@ def reset_job_state(*_args) -> None:
     for wm in bpy.data.window_managers:
         _reset_job(wm.flowmdm_job)
         wm.flowmdm_job.error = ""
+
+
+def register_keymap() -> None:
+    """Esc cancels a running generation from any editor (the operator's poll is false otherwise)."""
+    keyconfig = bpy.context.window_manager.keyconfigs.addon
+    if keyconfig is None:  # background mode has no key configurations
+        return
+    keymap = keyconfig.keymaps.new(name="Window", space_type='EMPTY')
+    ADDON_KEYMAPS.append((keymap, keymap.keymap_items.new(FLOWMDM_OT_cancel.bl_idname, 'ESC', 'PRESS')))
+
+
+def unregister_keymap() -> None:
+    for keymap, item in ADDON_KEYMAPS:
+        keymap.keymap_items.remove(item)
+    ADDON_KEYMAPS.clear()
 
 
 CLASSES = (FLOWMDM_OT_generate, FLOWMDM_OT_cancel)

@@ -32,6 +32,50 @@ class FLOWMDM_OT_take_set(bpy.types.Operator):
         return {'FINISHED'}
 
 
+class FLOWMDM_OT_take_delete(bpy.types.Operator):
+    """Delete this take's action (a generated take only; an action you made is never deleted)"""
+    bl_idname = "flowmdm.take_delete"
+    bl_label = "Delete Take"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    action_name: StringProperty(name="Take")
+
+    def execute(self, context):
+        from ..flowmdm_blender import takes, trajectories
+        ob, action = _armature(context), bpy.data.actions.get(self.action_name)
+        if ob is None or action is None:
+            self.report({'ERROR'}, f"No FlowMDM armature or no take named '{self.action_name}'")
+            return {'CANCELLED'}
+        try:
+            active = takes.delete_take(ob, action)
+        except ValueError as error:
+            self.report({'ERROR'}, str(error))
+            return {'CANCELLED'}
+        if trajectories.find_collection(context.scene) is not None:
+            trajectories.refresh_trajectories(ob, context.scene)
+        self.report({'INFO'}, f"Deleted '{self.action_name}'" + (f"; '{active.name}' is active" if active else ""))
+        return {'FINISHED'}
+
+
+class FLOWMDM_OT_take_reproduce(bpy.types.Operator):
+    """Generate this take again with the settings it recorded (model file, seed, steps, strips…) as a new take"""
+    bl_idname = "flowmdm.take_reproduce"
+    bl_label = "Reproduce Take"
+
+    action_name: StringProperty(name="Take")
+
+    def execute(self, context):
+        if bpy.data.actions.get(self.action_name) is None:
+            self.report({'ERROR'}, f"No take named '{self.action_name}'")
+            return {'CANCELLED'}
+        mode = 'EXEC_DEFAULT' if bpy.app.background else 'INVOKE_DEFAULT'
+        try:
+            return bpy.ops.flowmdm.generate(mode, reproduce_take=self.action_name)
+        except RuntimeError as error:  # Generate's own report, e.g. the checkpoint changed since
+            self.report({'ERROR'}, str(error).removeprefix("Error: ").strip())
+            return {'CANCELLED'}
+
+
 class FLOWMDM_OT_trajectories_refresh(bpy.types.Operator):
     """Rebuild the root and hand trajectories from the active take, coloured by jerk"""
     bl_idname = "flowmdm.trajectories_refresh"
@@ -90,5 +134,5 @@ class FLOWMDM_OT_show_jerk_colors(bpy.types.Operator):
         return {'FINISHED'}
 
 
-CLASSES = (FLOWMDM_OT_take_set, FLOWMDM_OT_trajectories_refresh, FLOWMDM_OT_trajectories_toggle,
+CLASSES = (FLOWMDM_OT_take_set, FLOWMDM_OT_take_delete, FLOWMDM_OT_take_reproduce, FLOWMDM_OT_trajectories_refresh, FLOWMDM_OT_trajectories_toggle,
            FLOWMDM_OT_show_jerk_colors)

@@ -11,12 +11,6 @@ pytestmark = pytest.mark.blender
 torch.set_num_threads(1)
 
 
-class Event:
-    """What modal() reads from a Blender event."""
-    def __init__(self, type, value='NOTHING'):
-        self.type, self.value = type, value
-
-
 @pytest.fixture
 def prefs(flowmdm_extension, tiny_checkpoint_path):
     p = bpy.context.preferences.addons["bl_ext.user_default.flowmdm"].preferences
@@ -109,10 +103,10 @@ def test_background_generate_keys_every_frame_and_takes_accumulate(flowmdm_scene
     assert bpy.ops.flowmdm.generate() == {'FINISHED'}
     assert bpy.ops.flowmdm.generate() == {'FINISHED'}
     takes = sorted(a.name for a in bpy.data.actions if a.name.startswith("FlowMDM take"))
-    assert takes == ["FlowMDM take 1 · seed 42", "FlowMDM take 2 · seed 42"]
+    assert takes == ["FlowMDM take 1 · seed 42", "FlowMDM take 2 · seed 43"]  # a new seed per take by default
     assert (scene.frame_start, scene.frame_end) == (1, 75)
     job = bpy.context.window_manager.flowmdm_job
-    assert not job.running and job.status == "FlowMDM take 2 · seed 42 written" and job.error == ""
+    assert not job.running and job.status == "FlowMDM take 2 · seed 43 written" and job.error == ""
 
     armature = next(ob for ob in scene.objects if ob.type == 'ARMATURE')
     pelvis = armature.pose.bones["pelvis"]
@@ -127,14 +121,14 @@ def test_interactive_generate_runs_on_the_worker_and_applies_on_timer(flowmdm_sc
     scene = flowmdm_scene
     scene.render.fps = 24  # scene fps differs from the model's 30: durations convert, keys resample
     set_strips(scene, [("walk forward", 10, 48)])
-    assert bpy.ops.flowmdm.generate(interactive=True) == {'RUNNING_MODAL'}
+    assert bpy.ops.flowmdm.generate(interactive=True) == {'FINISHED'}  # no modal handler: autosave keeps running
     job = bpy.context.window_manager.flowmdm_job
     assert job.running
-    op = generate_module().MODAL[-1]
-    assert op.modal(bpy.context, Event('MOUSEMOVE')) == {'PASS_THROUGH'}
-    generate_module().RUNNERS[-1].join(120)
-    assert op.modal(bpy.context, Event('TIMER')) == {'FINISHED'}
-    assert not job.running and generate_module().RUNNERS == []
+    generation = generate_module().JOBS[-1]
+    assert bpy.app.timers.is_registered(generation.timer)
+    generation.runner.join(120)
+    assert generation.tick() is None
+    assert not job.running and generate_module().JOBS == [] and not bpy.app.timers.is_registered(generation.timer)
     assert (scene.frame_start, scene.frame_end) == (10, 57)
     assert any(a.name == "FlowMDM take 1 · seed 42" for a in bpy.data.actions)
 
@@ -144,25 +138,20 @@ def test_cancel_leaves_the_scene_exactly_as_it_was(flowmdm_scene, prefs):
     set_strips(scene, [("walk forward", 1, 60)])
     prefs.default_steps = 1000
     before = scene_snapshot()
-    assert bpy.ops.flowmdm.generate(interactive=True) == {'RUNNING_MODAL'}
-    op, runner = generate_module().MODAL[-1], generate_module().RUNNERS[-1]
+    assert bpy.ops.flowmdm.generate(interactive=True) == {'FINISHED'}
+    generation = generate_module().JOBS[-1]
+    runner = generation.runner
     while runner.messages.empty() and runner.running:  # wait for the first step (1000 take far longer)
         runner.join(0.01)
-    assert op.modal(bpy.context, Event('TIMER')) == {'RUNNING_MODAL'}
+    assert generation.tick() == generate_module().TIMER_INTERVAL_S
     job = bpy.context.window_manager.flowmdm_job
     assert job.running and job.total == 1000 and 1 <= job.step < 1000 and job.status.startswith("Step ")
-    assert op.modal(bpy.context, Event('ESC', 'PRESS')) == {'RUNNING_MODAL'}
+    assert bpy.ops.flowmdm.cancel() == {'FINISHED'}  # what Esc and the Cancel button run
     runner.join(120)
-    assert op.modal(bpy.context, Event('TIMER')) == {'CANCELLED'}
+    assert generation.tick() is None
     assert scene_snapshot() == before
     assert bpy.context.window_manager.flowmdm_job.status == "Cancelled: the scene is unchanged"
-
-    assert bpy.ops.flowmdm.generate(interactive=True) == {'RUNNING_MODAL'}  # the Cancel button does the same
-    op, runner = generate_module().MODAL[-1], generate_module().RUNNERS[-1]
-    assert bpy.ops.flowmdm.cancel() == {'FINISHED'}
-    runner.join(120)
-    assert op.modal(bpy.context, Event('TIMER')) == {'CANCELLED'}
-    assert scene_snapshot() == before
+    assert not bpy.ops.flowmdm.cancel.poll()  # nothing runs: Esc passes through to Blender
 
 
 def test_errors_are_reported_not_swallowed(flowmdm_scene, prefs, tmp_path):
@@ -177,10 +166,10 @@ def test_errors_are_reported_not_swallowed(flowmdm_scene, prefs, tmp_path):
     broken.write_bytes(b"not a checkpoint")
     prefs.custom_checkpoint = str(broken)
     before = scene_snapshot()
-    assert bpy.ops.flowmdm.generate(interactive=True) == {'RUNNING_MODAL'}  # the file is read on the worker
-    op, runner = generate_module().MODAL[-1], generate_module().RUNNERS[-1]
-    runner.join(120)
-    assert op.modal(bpy.context, Event('TIMER')) == {'CANCELLED'}
+    assert bpy.ops.flowmdm.generate(interactive=True) == {'FINISHED'}  # the file is read on the worker
+    generation = generate_module().JOBS[-1]
+    generation.runner.join(120)
+    assert generation.tick() is None
     error = bpy.context.window_manager.flowmdm_job.error
     assert "broken.pt" in error and scene_snapshot() == before
 
@@ -303,7 +292,8 @@ def test_panels_draw_existing_properties_and_operators_and_show_validation(flowm
     bpy.ops.flowmdm.generate()
     layout = RecordingLayout()
     panels.draw_takes(layout, bpy.context)
-    assert layout.log["operators"] == ["flowmdm.take_set"]
+    assert layout.log["operators"] == ["flowmdm.take_set", "flowmdm.take_reproduce", "flowmdm.take_delete"]
+    assert "name" in layout.log["props"]
     layout = RecordingLayout()
     panels.draw_jerk(layout, bpy.context)
     assert layout.log["operators"] == ["flowmdm.trajectories_refresh", "flowmdm.trajectories_toggle"]
@@ -331,10 +321,12 @@ def test_preferences_draw_model_paths_dependencies_and_free_model(prefs):
 def test_a_file_load_stops_workers_and_clears_a_stale_running_state(flowmdm_scene, prefs):
     set_strips(flowmdm_scene, [("walk forward", 1, 60)])
     prefs.default_steps = 1000
-    assert bpy.ops.flowmdm.generate(interactive=True) == {'RUNNING_MODAL'}
-    runner = generate_module().RUNNERS[-1]
+    assert bpy.ops.flowmdm.generate(interactive=True) == {'FINISHED'}
+    generation = generate_module().JOBS[-1]
+    runner = generation.runner
     bpy.ops.wm.read_homefile(use_empty=True)
-    assert not runner.running and runner.cancel_event.is_set() and generate_module().RUNNERS == []
+    assert not runner.running and runner.cancel_event.is_set() and generate_module().JOBS == []
+    assert not bpy.app.timers.is_registered(generation.timer)
     assert not bpy.context.window_manager.flowmdm_job.running
     assert bpy.ops.flowmdm.generate.poll()
 

@@ -54,6 +54,7 @@ def draw_generate(layout, context):
     row = layout.row(align=True)
     row.prop(scene.flowmdm, "seed")
     row.prop(scene.flowmdm, "new_seed_each_take", text="", icon='FILE_REFRESH')
+    layout.prop(scene.flowmdm, "fit_scene_range")
     if job.running:
         if hasattr(layout, "progress"):
             layout.progress(factor=job.progress, type='BAR', text=job.status)
@@ -91,8 +92,13 @@ def draw_takes(layout, context):
         return
     active = takes.active_take(ob)
     for action in takes.list_takes(ob):
+        row = layout.row(align=True)
         icon = 'RADIOBUT_ON' if action == active else 'RADIOBUT_OFF'
-        layout.operator("flowmdm.take_set", text=action.name, icon=icon, depress=action == active).action_name = action.name
+        row.operator("flowmdm.take_set", text="", icon=icon, depress=action == active).action_name = action.name
+        row.prop(action, "name", text="")  # takes are found by tag, so renaming is safe
+        if int(action.get(takes.TAKE_NUMBER, 0)) > 0:
+            row.operator("flowmdm.take_reproduce", text="", icon='FILE_REFRESH').action_name = action.name
+            row.operator("flowmdm.take_delete", text="", icon='X').action_name = action.name
 
 
 def draw_jerk(layout, context):

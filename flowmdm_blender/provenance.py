@@ -1,0 +1,87 @@
+"""What made a take: every setting that decides its motion, kept on the take's action.
+
+The record is an ID property group ``action["flowmdm_provenance"]``, saved in the .blend, so a take
+can be re-run (Reproduce Take) or audited later. The checkpoint is named by path and by the sha256
+of its content (a file replaced under the same name is noticed); hashing a large official checkpoint
+takes seconds, so the hash is cached per path, size and modification time. No bpy here except in
+``write``/``read``: ``describe`` and ``checkpoint_sha256`` run on the worker thread.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import threading
+from pathlib import Path
+
+PROPERTY = "flowmdm_provenance"
+_HASHES: dict[tuple[str, int, int], str] = {}
+_HASH_LOCK = threading.Lock()
+
+
+def checkpoint_sha256(path: str) -> str:
+    """sha256 of the file's content (hex), cached while its size and mtime stay the same."""
+    real = os.path.realpath(path)
+    info = os.stat(real)
+    key = (real, info.st_size, info.st_mtime_ns)
+    with _HASH_LOCK:
+        if key in _HASHES:
+            return _HASHES[key]
+    digest = hashlib.sha256()
+    with open(real, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    with _HASH_LOCK:
+        _HASHES[key] = digest.hexdigest()
+    return _HASHES[key]
+
+
+def engine_version() -> str:
+    """The extension's version (blender_manifest.toml): the engine ships inside it."""
+    manifest = Path(__file__).resolve().parents[1] / "blender_manifest.toml"
+    try:
+        for line in manifest.read_text(encoding="utf-8").splitlines():
+            key, _, value = line.partition("=")
+            if key.strip() == "version":
+                return value.strip().strip('"')
+    except OSError:
+        pass
+    return "unknown"
+
+
+def describe(settings, strips, scene_fps: float, seed: int, *, guidance: float, bpe_fraction: float,
+             precision: str, device: str) -> dict:
+    """The plain-value record of one run (``settings`` a generate.Settings, ``strips`` its Strips)."""
+    return {
+        "checkpoint": settings.checkpoint,
+        "checkpoint_sha256": checkpoint_sha256(settings.checkpoint),
+        "clip_path": settings.clip_path or "",
+        "smpl_model_path": settings.smpl_model_path or "",
+        "steps": int(settings.steps),
+        "sampler": settings.sampler,
+        "guidance": float(guidance),
+        "bpe_fraction": float(bpe_fraction),
+        "precision": precision,
+        "device": device,
+        "seed": int(seed),
+        "engine_version": engine_version(),
+        "scene_fps": float(scene_fps),
+        "strip_texts": json.dumps([strip.text for strip in strips], ensure_ascii=False),
+        "strip_starts": [int(strip.start) for strip in strips],
+        "strip_lengths": [int(strip.duration) for strip in strips],
+    }
+
+
+def write(action, record: dict) -> None:
+    action[PROPERTY] = record
+
+
+def read(action) -> dict | None:
+    """The record of a take, as plain Python values, or None for a take made before records existed."""
+    group = action.get(PROPERTY)
+    if group is None:
+        return None
+    record = group.to_dict() if hasattr(group, "to_dict") else dict(group)
+    for key in ("strip_starts", "strip_lengths"):
+        record[key] = [int(v) for v in record[key]]
+    return record
