@@ -113,6 +113,7 @@ def _apply_motion(scene, motion, seed, skeleton, frame_start, show_trajectories,
     end = int(sampled.frames[-1]) if frame_end is None else int(frame_end)
     action["flowmdm_texts"] = json.dumps(list(motion.texts))
     action["flowmdm_frame_range"] = [start, end]
+    action[trajectories.JERK_REFERENCE_PROPERTY] = trajectories.jerk_reference(motion.dataset, motion.fps)
 
     action["flowmdm_markers"] = json.dumps(keyframes.set_boundary_markers(scene, motion, start, fps))
     transitions = trajectories.transition_metrics(motion, frame_start=start, target_fps=fps)
@@ -129,7 +130,8 @@ def _apply_motion(scene, motion, seed, skeleton, frame_start, show_trajectories,
         # model_core's world is Rx90 · armature space; the armature may have been moved since.
         mw = np.array(ob.matrix_world)
         world = joints.numpy() @ RX90 @ mw[:3, :3].T + mw[:3, 3]
-        trajectories.build_trajectories(scene, world)
+        reference = action[trajectories.JERK_REFERENCE_PROPERTY]
+        trajectories.build_trajectories(scene, world, reference if trajectories.comparable_colors(scene) else None)
     else:
         trajectories.remove_trajectories(scene)
     return TakeInfo(action_name=action.name, number=number, seed=seed, frame_start=start, frame_end=end,

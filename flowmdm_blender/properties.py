@@ -6,8 +6,8 @@ state lives on the WindowManager because progress must not be saved in files or 
 from __future__ import annotations
 
 import bpy
-from bpy.props import (BoolProperty, CollectionProperty, FloatProperty, IntProperty, PointerProperty,
-                       StringProperty)
+from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty, IntProperty,
+                       PointerProperty, StringProperty)
 
 from .strips import Strip
 
@@ -50,6 +50,17 @@ def _set_seed(self, value: int) -> None:
     self[SEED_VALUE] = int(value)
 
 
+def _refresh_trajectories(self, context) -> None:
+    """A new colour scale redraws the trajectories this extension made (if there are any)."""
+    from .armature import find_armature
+    from .trajectories import find_collection, refresh_trajectories
+    scene = self.id_data
+    ob = find_armature(scene)
+    collection = find_collection(scene)
+    if ob is not None and collection is not None and len(collection.objects):
+        refresh_trajectories(ob, scene)
+
+
 class FLOWMDM_PG_scene(bpy.types.PropertyGroup):
     seed: IntProperty(name="Seed", description="Random seed of the next take (a new scene starts at the "
                       "preferences' seed)", min=0, get=_get_seed, set=_set_seed)
@@ -60,6 +71,12 @@ class FLOWMDM_PG_scene(bpy.types.PropertyGroup):
         name="Fit Scene Range to Take", get=_get_fit_scene_range, set=_set_fit_scene_range,
         description="Set the scene's start and end frame to each new take (on by default only while the "
                     "range is Blender's default 1–250)")
+    jerk_normalization: EnumProperty(
+        name="Jerk Colours", default='TAKE', update=_refresh_trajectories, items=(
+            ('TAKE', "Within Take", "Darker where the jerk departs from this take's own median (up to 2 standard "
+                                    "deviations): shows where a take is rough, not how rough"),
+            ('FIXED', "Comparable Across Takes", "Darker above real motion's jerk J_GT, darkest at 5 × J_GT: the "
+                                                 "same shade means the same jerk in every take")))
     show_overlay: BoolProperty(name="Show Strips on Timeline", description="Draw the strips as labelled bars over the Timeline", default=True)
     timeline_path: StringProperty(name="Timeline File", subtype='FILE_PATH', default="")
 

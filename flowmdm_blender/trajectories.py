@@ -150,23 +150,43 @@ def remove_trajectories(scene: bpy.types.Scene | None = None) -> None:
             bpy.data.meshes.remove(mesh)
 
 
-def trajectory_jerk(joints: np.ndarray) -> np.ndarray:
-    """model_core's per-frame jerk [K, 3] of the traced joints (root, left wrist, right wrist)."""
+def trajectory_jerk(joints: np.ndarray, fps: float | None = None) -> np.ndarray:
+    """model_core's per-frame jerk [K, 3] of the traced joints (root, left wrist, right wrist);
+    per frame³, or in m/s³ with ``fps``."""
     import torch
     traced = joints[:, [joint for _, joint, _ in TRACKS]]
-    return as_numpy(submodule("metrics").per_joint_jerk(torch.as_tensor(traced)))
+    return as_numpy(submodule("metrics").per_joint_jerk(torch.as_tensor(traced), fps=fps))
 
 
-def build_trajectories(scene: bpy.types.Scene, joints: np.ndarray) -> list[bpy.types.Object]:
-    """Replace the trajectories with new ones for ``joints`` [K, ≥22, 3] (Z-up world, one per scene frame)."""
+JERK_REFERENCE_PROPERTY = "flowmdm_jerk_reference"  # action property: J_GT of its model, m/s³
+
+
+def jerk_reference(dataset: str, model_fps: float) -> float:
+    """J_GT for a model's dataset (model_core.metrics, as the PJ/AUJ numbers use it) in m/s³."""
+    per_frame = submodule("metrics").JERK_REFERENCE["humanml" if dataset == "humanml" else "babel"]
+    return float(per_frame) * float(model_fps) ** 3
+
+
+def comparable_colors(scene: bpy.types.Scene) -> bool:
+    """The scene's jerk colour scale: "Comparable across takes" (fixed J_GT) or each take's own."""
+    props = getattr(scene, "flowmdm", None)
+    return props is not None and props.jerk_normalization == 'FIXED'
+
+
+def build_trajectories(scene: bpy.types.Scene, joints: np.ndarray,
+                       reference: float | None = None) -> list[bpy.types.Object]:
+    """Replace the trajectories with new ones for ``joints`` [K, ≥22, 3] (Z-up world, one per scene frame).
+
+    With ``reference`` (J_GT in m/s³) the colours use that fixed scale, else each track's own."""
     remove_trajectories(scene)
     joints = as_numpy(joints)
     if len(joints) < 2:
         return []
-    jerk = trajectory_jerk(joints)
+    fps = scene.render.fps / scene.render.fps_base
+    jerk = trajectory_jerk(joints, fps if reference is not None else None)
     collection = _collection(scene)
-    return [build_tube(f"FlowMDM {name} trajectory", joints[:, joint], jerk_colors(jerk[:, k], BASE_COLORS[name]),
-                       radius, collection)
+    return [build_tube(f"FlowMDM {name} trajectory", joints[:, joint],
+                       jerk_colors(jerk[:, k], BASE_COLORS[name], reference=reference), radius, collection)
             for k, (name, joint, radius) in enumerate(TRACKS)]
 
 
@@ -205,14 +225,17 @@ def refresh_trajectories(source, scene: bpy.types.Scene | None = None) -> list[b
     """Rebuild the trajectories from an armature (its active take, evaluated per frame) or from
     joints [K, J, 3] at scene frames."""
     scene = scene or bpy.context.scene
+    reference = None
     if isinstance(source, bpy.types.Object):
         ad = source.animation_data
         if ad is None or ad.action is None:
             remove_trajectories(scene)
             return []
         start, end = (int(round(f)) for f in ad.action.frame_range)
+        if comparable_colors(scene):
+            reference = float(ad.action.get(JERK_REFERENCE_PROPERTY, jerk_reference("babel", 30.0)))
         source = armature_joints(source, start, end)
-    return build_trajectories(scene, source)
+    return build_trajectories(scene, source, reference)
 
 
 def transition_metrics(motion, window: int = TRANSITION_WINDOW, frame_start: int | None = None,

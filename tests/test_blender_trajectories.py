@@ -131,3 +131,33 @@ def test_refresh_follows_the_armature_where_the_user_moved_it(scene):
     root = bpy.data.collections["FlowMDM Trajectories"].objects["FlowMDM root trajectory"]
     centres = np.array([tuple(v.co) for v in root.data.vertices]).reshape(-1, trajectories.RING, 3).mean(1)
     np.testing.assert_allclose(centres, motion.joints[:, 0] + [1.0, -2.0, 0.5], atol=1e-4)
+
+
+def test_the_fixed_scale_is_light_up_to_the_reference_and_darkest_from_five_times_it():
+    jerk = np.array([0.0, 1.0, 3.0, 5.0, 50.0])
+    value = jerk_colors.jerk_value_fixed(jerk, reference=1.0, darken=0.85)
+    np.testing.assert_allclose(value, [1.0, 1.0, 1 - 0.85 * 0.5, 0.15, 0.15])
+    with pytest.raises(ValueError, match="positive"):
+        jerk_colors.jerk_value_fixed(jerk, reference=0.0)
+
+
+def test_comparable_colours_tell_a_jerkier_take_apart_and_own_scale_colours_do_not(scene):
+    joints = fk(synthetic_motion(frames=60, seed=21)).astype(np.float64)
+    reference = trajectories.jerk_reference("babel", 30.0)
+    assert reference == pytest.approx(metrics.JERK_REFERENCE["babel"] * 30.0 ** 3)
+
+    def colours(points, reference):
+        built = trajectories.build_trajectories(scene, points, reference)
+        return {ob.name.split(".")[0]: _colors(ob)[:, 0] for ob in built}
+
+    calm, rough = colours(joints, None), colours(3.0 * joints, None)  # 3× the jerk everywhere
+    for name in calm:
+        np.testing.assert_allclose(rough[name], calm[name], atol=1e-5)  # each take's own scale hides it
+    calm, rough = colours(joints, reference), colours(3.0 * joints, reference)
+    for name in calm:  # the same shade is the same jerk: 3× the jerk is never lighter, the hands darker
+        assert (rough[name][:, :3] <= calm[name][:, :3] + 1e-6).all()
+    for name in ("FlowMDM left_hand trajectory", "FlowMDM right_hand trajectory"):
+        assert rough[name][:, :3].sum() < calm[name][:, :3].sum() - 1.0
+    jerk = metrics.per_joint_jerk(joints[:, [0, 20, 21]], fps=30.0)
+    expected = jerk_colors.jerk_colors(jerk[:, 0], jerk_colors.BASE_COLORS["root"], reference=reference)
+    np.testing.assert_allclose(calm["FlowMDM root trajectory"], expected, atol=2e-6)

@@ -111,6 +111,8 @@ def draw_jerk(layout, context):
         shown = space.shading.color_type == 'VERTEX'
         layout.operator("flowmdm.show_jerk_colors", icon='COLOR',
                         text="Back to Previous Colours" if shown else "Show Jerk Colours in This View").enable = not shown
+    layout.prop(context.scene.flowmdm, "jerk_normalization", text="")
+    draw_jerk_legend(layout.box(), context.scene.flowmdm.jerk_normalization)
     ob = find_armature(context.scene)
     metrics = read_transition_metrics(ob) if ob is not None else []
     if not metrics:
@@ -122,6 +124,25 @@ def draw_jerk(layout, context):
         grid.label(text=f"{entry['from']} → {entry['to']}")
         grid.label(text=f"{entry['peak_jerk']:.3f}")
         grid.label(text=f"{entry['auj']:.3f}")
+
+
+LEGEND_TRACKS = (("Root", "blue", 'COLORSET_04_VEC'), ("Left hand", "purple", 'COLORSET_06_VEC'),
+                 ("Right hand", "green", 'COLORSET_03_VEC'))
+LEGEND_SCALE = {
+    'TAKE': ("Light: the jerk this take usually has (its median)",
+             "Dark: 2 standard deviations from it or more"),
+    'FIXED': ("Light: real motion's jerk (J_GT) or less",
+              "Dark: 5 × J_GT or more, the same in every take"),
+}
+
+
+def draw_jerk_legend(layout, scale: str) -> None:
+    """What the trajectory colours mean: one hue per track, brightness for jerk."""
+    col = layout.column(align=True)
+    for track, colour, icon in LEGEND_TRACKS:
+        col.label(text=f"{track}: {colour}", icon=icon)
+    for line in LEGEND_SCALE[scale]:
+        col.label(text=line)
 
 
 SECTIONS = (
