@@ -26,3 +26,4 @@ def unregister():
         bpy.utils.unregister_class(cls)
     properties.unregister()
     model_cache.free_model()
+    deps.deactivate_deps_folder()

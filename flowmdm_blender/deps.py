@@ -1,8 +1,12 @@
 """Are torch and friends importable, and installing them into the extension's user folder.
 
 torch is far too large to bundle in the extension zip, so Preferences offers to pip-install it into
-`extension_path_user(..., "deps")` (which survives extension upgrades), and only when the user has
-allowed online access. Blender's own numpy is pinned so pip never replaces it.
+`extension_path_user(<package>, path="deps", create=True)` (which survives extension upgrades), and
+only when the user has allowed online access. Blender's own Python and install folder are never
+written to: no `ensurepip`, no pip against Blender's site-packages. When Blender's Python has no pip
+module, pip runs from the wheel that ships inside its `ensurepip` package, without installing it.
+The user picks the CPU or the CUDA build of torch; progress and errors are kept in `STATE` for the
+preferences to show.
 """
 from __future__ import annotations
 
@@ -11,6 +15,7 @@ import os
 import site
 import subprocess
 import sys
+from pathlib import Path
 
 # import name → pip requirement (versions as in the project's requirements.txt)
 REQUIREMENTS = {
@@ -19,6 +24,17 @@ REQUIREMENTS = {
     "open_clip": "open_clip_torch==4.3.0",
     "tqdm": "tqdm==4.67.1",
 }
+# torch build → (PyTorch wheel index, what the download weighs, roughly, with its dependencies)
+TORCH_BUILDS = {
+    'CPU': ("https://download.pytorch.org/whl/cpu", "about 250 MB"),
+    'CUDA': ("https://download.pytorch.org/whl/cu128", "about 3 GB (NVIDIA GPUs)"),
+}
+PYPI = "https://pypi.org/simple"
+LOG_LINES = 40
+
+# What the preferences show: "idle", "running", "done" or "failed", the last pip lines, the error.
+STATE: dict = {"status": "idle", "log": [], "error": ""}
+_ADDED_PATHS: list[str] = []  # what activate_deps_folder put on sys.path, for deactivate
 
 
 def addon_package() -> str:
@@ -38,9 +54,21 @@ def deps_folder(create: bool = False) -> str | None:
 def activate_deps_folder() -> None:
     """Make packages installed by `install` importable (the folder is ours, not `__file__`-relative)."""
     folder = deps_folder()
-    if folder and os.path.isdir(folder) and folder not in sys.path:
-        site.addsitedir(folder)
-        importlib.invalidate_caches()
+    if not folder or not os.path.isdir(folder) or folder in sys.path:
+        return
+    before = list(sys.path)
+    site.addsitedir(folder)  # also runs the folder's .pth files, which may add paths of their own
+    _ADDED_PATHS.extend(path for path in sys.path if path not in before)
+    importlib.invalidate_caches()
+
+
+def deactivate_deps_folder() -> None:
+    """Take what `activate_deps_folder` added off sys.path again (unregister)."""
+    for path in _ADDED_PATHS:
+        while path in sys.path:
+            sys.path.remove(path)
+    _ADDED_PATHS.clear()
+    importlib.invalidate_caches()
 
 
 def missing_modules() -> list[str]:
@@ -58,32 +86,70 @@ def status_line() -> str:
     return f"Missing: {', '.join(missing)} — install them below or start Blender with a Python that has them"
 
 
-def install_command(folder: str) -> list[str]:
-    """The pip command line: only what is missing, Blender's numpy held at its version."""
+def pip_runner() -> list[str]:
+    """How to run pip without installing anything into Blender's Python: its pip module if it has
+    one, else pip straight from the wheel bundled with ensurepip (pip runs from a wheel)."""
+    if importlib.util.find_spec("pip") is not None:
+        return [sys.executable, "-m", "pip"]
+    import ensurepip
+    bundled = sorted((Path(ensurepip.__file__).parent / "_bundled").glob("pip-*.whl"))
+    if not bundled:
+        raise RuntimeError("This Blender's Python has no pip: install torch into the dependency folder by hand "
+                           "(see the README).")
+    return [sys.executable, str(bundled[-1] / "pip")]
+
+
+def install_command(folder: str, build: str = 'CPU') -> list[str]:
+    """The pip command line: only what is missing, into ``folder``, Blender's numpy held at its
+    version, torch from the chosen build's index."""
     import numpy
 
+    index, _ = TORCH_BUILDS[build]
     packages = [REQUIREMENTS[name] for name in missing_modules()]
-    return [sys.executable, "-m", "pip", "install", "--no-cache-dir", "--disable-pip-version-check",
-            "--target", folder, f"numpy=={numpy.__version__}", *packages]
+    return [*pip_runner(), "install", "--no-cache-dir", "--disable-pip-version-check", "--no-input",
+            "--target", folder, "--index-url", index, "--extra-index-url", PYPI,
+            f"numpy=={numpy.__version__}", *packages]
 
 
-def install(log=print) -> None:
-    """pip-install the missing packages into the deps folder; needs online access."""
+def _online_access() -> bool:
     import bpy
+    return bool(bpy.app.online_access)
 
-    if not bpy.app.online_access:
+
+def install(log=print, build: str = 'CPU') -> None:
+    """pip-install the missing packages into the deps folder; needs online access. Progress and the
+    outcome go to ``STATE`` (and ``log``); a failure raises with the reason."""
+    if not _online_access():
         raise PermissionError("Online access is off: allow it in Preferences ▸ System ▸ Network to install "
-                              "dependencies, or install torch into Blender's Python yourself.")
+                              "dependencies, or install torch into the dependency folder yourself.")
+    if build not in TORCH_BUILDS:
+        raise ValueError(f"Unknown torch build {build!r}: choose one of {', '.join(TORCH_BUILDS)}")
     folder = deps_folder(create=True)
     if folder is None:
         raise RuntimeError("Dependencies can only be installed into an installed extension's user folder.")
-    subprocess.run([sys.executable, "-m", "ensurepip", "--upgrade"], check=False, capture_output=True)
-    command = install_command(folder)
-    log(" ".join(command))
-    env = dict(os.environ, PYTHONNOUSERSITE="1")
-    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
-    for line in process.stdout:
-        log(line.rstrip())
-    if process.wait() != 0:
-        raise RuntimeError(f"pip failed with exit code {process.returncode}; see the log above.")
+    STATE.update(status="running", log=[], error="")
+
+    def note(line: str) -> None:
+        STATE["log"] = (STATE["log"] + [line])[-LOG_LINES:]
+        log(line)
+
+    try:
+        command = install_command(folder, build)
+        note(" ".join(command))
+        env = dict(os.environ, PYTHONNOUSERSITE="1")
+        process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+        for line in process.stdout:
+            note(line.rstrip())
+        if process.wait() != 0:
+            raise RuntimeError(f"pip failed with exit code {process.returncode}: {_last_error(STATE['log'])}")
+    except Exception as error:
+        STATE.update(status="failed", error=" ".join(str(error).split()))
+        raise
+    STATE["status"] = "done"
     activate_deps_folder()
+
+
+def _last_error(lines: list[str]) -> str:
+    """The line of pip's output that says what went wrong (its last ERROR line, else its last line)."""
+    errors = [line for line in lines if line.startswith("ERROR")]
+    return (errors or lines or ["no output"])[-1].strip()

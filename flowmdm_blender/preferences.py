@@ -15,6 +15,10 @@ CHECKPOINT_CHOICES = (
     ('HUMANML', "Official HumanML3D", "FlowMDM trained on HumanML3D (20 fps); needs the CLIP weights file"),
     ('CUSTOM', "Custom File", "Any FlowMDM checkpoint: official model*.pt with args.json, or this project's format"),
 )
+TORCH_BUILD_CHOICES = (
+    ('CPU', f"CPU ({deps.TORCH_BUILDS['CPU'][1]})", "PyTorch for the CPU: the smaller download, works everywhere"),
+    ('CUDA', f"CUDA ({deps.TORCH_BUILDS['CUDA'][1]})", "PyTorch with CUDA for an NVIDIA GPU: a much larger download"),
+)
 DEVICE_CHOICES = (
     ('AUTO', "Auto", "CUDA if available, then Apple MPS, then CPU"),
     ('CPU', "CPU", ""),
@@ -45,6 +49,8 @@ class FLOWMDM_AP_preferences(bpy.types.AddonPreferences):
     default_bpe_fraction: FloatProperty(name="BPE Fraction", subtype='FACTOR', default=0.125, min=0.0, max=1.0,
                                         description="Share of the denoising chain that uses absolute positional encoding")
     default_seed: IntProperty(name="Seed", description="Seed of a new scene's first take", default=42, min=0)
+    torch_build: EnumProperty(name="PyTorch", items=TORCH_BUILD_CHOICES, default='CPU',
+                              description="Which PyTorch build Install Dependencies downloads")
 
     def draw(self, context):
         layout = self.layout
@@ -73,14 +79,32 @@ class FLOWMDM_AP_preferences(bpy.types.AddonPreferences):
 
         box = layout.box()
         box.label(text=deps.status_line(), icon='CHECKMARK' if not deps.missing_modules() else 'ERROR')
+        box.prop(self, "torch_build")
         row = box.row()
-        row.enabled = bool(deps.missing_modules()) and bpy.app.online_access
+        row.enabled = bool(deps.missing_modules()) and bpy.app.online_access and deps.STATE["status"] != "running"
         row.operator("flowmdm.install_dependencies", icon='IMPORT')
         if not bpy.app.online_access:
             box.label(text="Installing needs Preferences ▸ System ▸ Network ▸ Allow Online Access", icon='INFO')
+        draw_install_state(box)
         row = box.row()
         row.enabled = model_cache.is_loaded()
         row.operator("flowmdm.free_model", icon='TRASH')
+
+
+def draw_install_state(layout) -> None:
+    """The dependency install's progress (pip's latest line) or its error, in the preferences."""
+    state = deps.STATE
+    if state["status"] == "running":
+        layout.label(text=f"Installing… {len(state['log'])} lines of pip output so far", icon='SORTTIME')
+        if state["log"]:
+            layout.label(text=state["log"][-1][:120])
+    elif state["status"] == "failed":
+        col = layout.column(align=True)
+        col.alert = True
+        col.label(text="Installing the dependencies failed:", icon='ERROR')
+        col.label(text=state["error"][:160])
+    elif state["status"] == "done":
+        layout.label(text="Installed; restart Blender if torch had been imported before", icon='INFO')
 
 
 CLASSES = (FLOWMDM_AP_preferences,)

@@ -1,7 +1,7 @@
 """Preferences actions: install the Python dependencies, free the loaded model."""
 import bpy
 
-from ..flowmdm_blender import deps, jobs, model_cache
+from ..flowmdm_blender import deps, jobs, model_cache, preferences
 
 _install = {"runner": None, "log": []}
 
@@ -22,36 +22,39 @@ class FLOWMDM_OT_install_dependencies(bpy.types.Operator):
         if not deps.missing_modules():
             self.report({'INFO'}, deps.status_line())
             return {'FINISHED'}
+        prefs = preferences.get(context)
+        build = prefs.torch_build if prefs is not None else 'CPU'
         log = _install["log"]
         log.clear()
         if bpy.app.background:
             try:
-                deps.install(log.append)
-            except (PermissionError, RuntimeError, OSError) as error:
+                deps.install(log.append, build)
+            except (PermissionError, RuntimeError, OSError, ValueError) as error:
                 self.report({'ERROR'}, str(error))
                 return {'CANCELLED'}
             self.report({'INFO'}, deps.status_line())
             return {'FINISHED'}
-        _install["runner"] = jobs.JobRunner(lambda progress, cancel: deps.install(log.append)).start()
-        bpy.app.timers.register(_watch_install, first_interval=1.0)
-        self.report({'INFO'}, "Installing dependencies in the background; this can take several minutes")
+        deps.STATE.update(status="running", log=[], error="")
+        _install["runner"] = jobs.JobRunner(lambda progress, cancel: deps.install(log.append, build)).start()
+        bpy.app.timers.register(_watch_install, first_interval=0.5)
+        self.report({'INFO'}, "Installing dependencies in the background; the preferences show the progress")
         return {'FINISHED'}
 
 
 def _watch_install():
-    """Timer: report the end of the install (UI only; timers never fire in background mode)."""
+    """Timer: redraw the preferences while pip runs (they show deps.STATE); report the end."""
     runner = _install["runner"]
     _, final = runner.drain()
+    for window in bpy.context.window_manager.windows:
+        for area in window.screen.areas:
+            area.tag_redraw()
     if final is None:
-        return 1.0
+        return 0.5
     if isinstance(final, jobs.Failed):
         print("\n".join(_install["log"][-40:]))
         print(f"FlowMDM: installing dependencies failed: {final.error}")
     else:
         print(f"FlowMDM: {deps.status_line()} (restart Blender if torch was imported before)")
-    for window in bpy.context.window_manager.windows:
-        for area in window.screen.areas:
-            area.tag_redraw()
     return None
 
 

@@ -40,6 +40,13 @@ print("RESULT" + json.dumps({
     "user_path": bpy.utils.extension_path_user(name, path="deps"),
 }))
 bpy.ops.flowmdm.strip_add()
+# The zip (without training, corpus, evaluation and bench code) still composes with the demo model.
+from bl_ext.user_default.flowmdm.flowmdm_blender import generate
+settings = generate.Settings(checkpoint=generate.bundled_checkpoint(), device="cpu", steps=1)
+info = generate.generate_blocking(bpy.context.scene, settings)
+print("TAKE" + json.dumps({"take": info.action_name, "frames": [info.frame_start, info.frame_end],
+                           "excluded_loaded": sorted(m for m in sys.modules if m.startswith(name + ".model_core.")
+                                                     and m.split(".")[4] in ("training", "corpus", "evaluation"))}))
 addon_utils.disable(name, default_set=True)
 print("DISABLED" + json.dumps({"scene_props_left": hasattr(bpy.types.Scene, "flowmdm_strips")}))
 """
@@ -65,6 +72,8 @@ def test_manifest_fields():
     manifest = tomllib.loads((ROOT / "blender_manifest.toml").read_text())
     assert manifest["schema_version"] == "1.0.0" and manifest["id"] == "flowmdm"
     assert manifest["blender_version_min"] == "4.2.0" and manifest["license"] == ["SPDX:GPL-3.0-or-later"]
+    assert manifest["blender_version_max"] == "5.1.0"  # the first version not tested (4.2 LTS and 5.0 are)
+    assert manifest["website"].startswith("https://") and "BarqueroGerman" not in manifest["website"]
     assert set(manifest["permissions"]) == {"files", "network"}
 
 
@@ -80,6 +89,8 @@ def test_builder_validates_the_zip_and_leaves_dev_files_out(built_zip):
         assert top not in {"tests", ".ci", ".git", ".venv", "scripts", "out", "build"}, name
         assert not top.startswith("requirements") and "__pycache__" not in name, name
         assert not name.endswith(".md") or name == "README.md", name
+        assert not name.startswith(("model_core/training/", "model_core/corpus/", "model_core/evaluation/",
+                                    "model_core/evaluate_demo.py", "model_core/bench.py")), name
 
 
 def test_installs_from_the_zip_into_an_isolated_user_folder_and_registers(built_zip, tmp_path):
@@ -96,3 +107,5 @@ def test_installs_from_the_zip_into_an_isolated_user_folder_and_registers(built_
     assert info["prefs"] == ["DEMO", "AUTO", 50]
     assert info["user_path"].startswith(str(tmp_path / "user" / "extensions" / ".user" / "user_default" / "flowmdm"))
     assert _tagged(run.stdout, "DISABLED") == {"scene_props_left": False}
+    take = _tagged(run.stdout, "TAKE")
+    assert take["take"] == "FlowMDM take 1 · seed 42" and take["frames"] == [1, 72] and take["excluded_loaded"] == []
