@@ -156,3 +156,42 @@ def test_a_users_identical_marker_is_neither_duplicated_nor_removed(scene):
     assert bpy.ops.flowmdm.generate() == {'FINISHED'}
     markers = sorted((m.name, m.frame) for m in scene.timeline_markers)
     assert markers == [("jump", 51), ("notes", 30), ("run", 1), ("walk forward", 1)]
+
+
+def test_a_new_user_pass_over_a_prepared_scene_changes_nothing_they_did_not_ask_for(scene):
+    """Everything the user made, before and after Generate twice, Switch Take and Refresh."""
+    cube = user_cube(scene)
+    mine = bpy.data.collections.new("FlowMDM Trajectories")
+    scene.collection.children.link(mine)
+    mine.objects.link(bpy.data.objects.new("FlowMDM root trajectory", bpy.data.meshes.new("props")))
+    bpy.data.materials.new("FlowMDM Jerk")
+    scene.timeline_markers.new("walk forward", frame=1)
+    scene.frame_start, scene.frame_end = 1, 120
+    bpy.context.view_layer.objects.active = cube
+    cube.select_set(True)
+    bpy.ops.object.mode_set(mode='EDIT')
+
+    def users_things():
+        return {"objects": sorted(ob.name for ob in bpy.data.objects if "flowmdm_role" not in ob
+                                  and "flowmdm_rest_joints" not in ob and ob.parent is None),
+                "meshes": sorted(m.name for m in bpy.data.meshes if m.users and "flowmdm_role" not in m
+                                 and not m.name.startswith("FlowMDM SMPL")),
+                "materials": sorted((m.name, tuple(m.diffuse_color)) for m in bpy.data.materials
+                                    if "flowmdm_role" not in m),
+                "my_collection": sorted(ob.name for ob in mine.objects),
+                "markers": sorted((m.name, m.frame) for m in scene.timeline_markers
+                                  if (m.name, m.frame) == ("walk forward", 1)),
+                "range": (scene.frame_start, scene.frame_end), "views": _colour_types(),
+                "active": bpy.context.view_layer.objects.active.name, "mode": cube.mode,
+                "selected": sorted(ob.name for ob in bpy.context.selected_objects)}
+
+    before = users_things()
+    assert bpy.ops.flowmdm.generate() == {'FINISHED'}
+    assert bpy.ops.flowmdm.generate() == {'FINISHED'}
+    first = module("flowmdm_blender.takes").list_takes(
+        next(ob for ob in scene.objects if ob.type == 'ARMATURE'))[0].name
+    assert bpy.ops.flowmdm.take_set(action_name=first) == {'FINISHED'}
+    assert bpy.ops.flowmdm.trajectories_refresh() == {'FINISHED'}
+    assert users_things() == before
+    assert [m.name for m in scene.timeline_markers].count("walk forward") == 1
+    bpy.ops.object.mode_set(mode='OBJECT')
