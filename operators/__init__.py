@@ -16,7 +16,7 @@ def register() -> None:
 
 
 def unregister() -> None:
-    generate.stop_all_workers()
+    generate.stop_all_workers(wait=30)
     generate.unregister_keymap()
     for handlers, handler in ((bpy.app.handlers.load_pre, generate.stop_all_workers),
                               (bpy.app.handlers.load_post, generate.reset_job_state)):

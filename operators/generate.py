@@ -15,6 +15,7 @@ from bpy.props import BoolProperty, StringProperty
 from ..flowmdm_blender import jobs, preferences
 
 TIMER_INTERVAL_S = 0.1
+LOAD_WAIT_S = 0.2  # how long a file load waits for a cancelled worker
 JOBS = []  # running GenerationJobs: Cancel, Esc, file load and unregister() stop them
 ADDON_KEYMAPS = []
 
@@ -206,12 +207,17 @@ class FLOWMDM_OT_cancel(bpy.types.Operator):
 
 
 @persistent
-def stop_all_workers(*_args) -> None:
-    """Cancel and join every worker (unregister, file load): threads must not outlive their scene."""
+def stop_all_workers(*_args, wait: float = LOAD_WAIT_S) -> None:
+    """Cancel every worker and drop its timer (file load, unregister), waiting at most ``wait`` s.
+
+    A file load must not freeze the UI for a denoising step (seconds on a large model): the worker
+    never touches bpy, so it may finish its step after the load; its result is never applied.
+    unregister() waits longer, so no thread outlives the extension's code.
+    """
     for generation in list(JOBS):
         generation.runner.cancel()
-        generation.runner.join(timeout=30)
         generation.stop()
+        generation.runner.join(timeout=wait)
     JOBS.clear()
 
 

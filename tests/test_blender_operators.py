@@ -330,6 +330,27 @@ def test_preferences_draw_model_paths_dependencies_and_free_model(prefs):
     assert any("Allow Online Access" in text for text in layout.log["labels"])
 
 
+def test_a_file_load_does_not_wait_for_a_long_denoising_step(flowmdm_scene, prefs, monkeypatch):
+    import threading
+    generate = importlib.import_module("bl_ext.user_default.flowmdm.flowmdm_blender.generate")
+    release = threading.Event()
+
+    def one_long_step(request, progress=None, cancel=None):  # a 10 s step that ignores cancel
+        release.wait(10)
+        raise generate.Cancelled("stopped")
+
+    monkeypatch.setattr(generate, "run_request", one_long_step)
+    set_strips(flowmdm_scene, [("walk forward", 1, 60)])
+    assert bpy.ops.flowmdm.generate(interactive=True) == {'FINISHED'}
+    runner = generate_module().JOBS[-1].runner
+    bpy.ops.wm.read_homefile(use_empty=True)
+    assert runner.running and runner.cancel_event.is_set() and generate_module().JOBS == []  # not joined
+    assert bpy.ops.flowmdm.generate.poll()
+    release.set()
+    runner.join(60)
+    assert not runner.running and not bpy.context.window_manager.flowmdm_job.running
+
+
 def test_a_file_load_stops_workers_and_clears_a_stale_running_state(flowmdm_scene, prefs):
     set_strips(flowmdm_scene, [("walk forward", 1, 60)])
     prefs.default_steps = 1000
@@ -337,6 +358,7 @@ def test_a_file_load_stops_workers_and_clears_a_stale_running_state(flowmdm_scen
     generation = generate_module().JOBS[-1]
     runner = generation.runner
     bpy.ops.wm.read_homefile(use_empty=True)
+    runner.join(120)  # a short step: the worker stops at the cancel check
     assert not runner.running and runner.cancel_event.is_set() and generate_module().JOBS == []
     assert not bpy.app.timers.is_registered(generation.timer)
     assert not bpy.context.window_manager.flowmdm_job.running
