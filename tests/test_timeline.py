@@ -141,3 +141,16 @@ def test_fuzzed_timelines_parse_or_fail_with_a_timeline_error():
         for start, (_, length) in zip(timeline.starts or [], timeline.segments):
             assert 0 <= start and start + length <= INT32_MAX
     assert accepted > 20  # the generator also makes good files, so acceptance is exercised
+
+
+def test_the_cli_reports_a_deeply_nested_file_in_one_line(tmp_path):
+    import subprocess
+    import sys
+    deep = tmp_path / "deep.json"
+    deep.write_text("[" * 100_000 + "]" * 100_000)
+    run = subprocess.run([sys.executable, "-m", "model_core", "compose", str(deep), "--out", str(tmp_path / "x.npz")],
+                         capture_output=True, text=True, timeout=300, cwd=Path(__file__).resolve().parents[1])
+    assert run.returncode != 0 and "Traceback" not in run.stderr
+    lines = [line for line in (run.stderr + run.stdout).splitlines() if line.strip()]
+    assert len(lines) == 1 and f"{deep}: nested deeper than a timeline can be" in lines[0], lines
+    assert not (tmp_path / "x.npz").exists()
