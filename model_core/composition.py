@@ -22,12 +22,20 @@ from .path_features import check_paths, path_known
 from .diffusion import chain_schedule
 from .guidance import GuidedDenoiser
 from .identity import model_fingerprint
-from .inpainting import blend_known, inpainted
+from .inpainting import KnownFeatures, blend_known, inpainted
 from .precision import Precision, resolve_precision
 from .sampler import Cancelled, CancelToken, cancellable, sampler_named
 from .skeleton import Skeleton, default_skeleton
 
 __all__ = ["Cancelled", "Motion", "SamplingOptions", "compose", "resolve_device", "validate_segments"]
+
+# Paths constrain the root while t ≥ PATH_RELEASE · T and leave the last, fine steps free, so the
+# gait settles on the feet instead of being dictated frame by frame (README, "Editing": measured).
+PATH_RELEASE = 0.0
+
+
+def path_release(config) -> int:
+    return int(round(PATH_RELEASE * config.diffusion_steps))
 
 Path2D = list  # [[x, y], ...] metres, or None for a segment without a path
 
@@ -185,13 +193,13 @@ class SamplingOptions:
 
 
 def denoise_frames(model, options: SamplingOptions, text_features: torch.Tensor, lengths: list[int],
-                   generator: torch.Generator, known: torch.Tensor | None = None,
-                   weight: torch.Tensor | None = None, project=None,
-                   callback=None, cancel: CancelToken | None = None, renoise: bool = False) -> torch.Tensor:
+                   generator: torch.Generator, keep: KnownFeatures | None = None,
+                   path: KnownFeatures | None = None, callback=None,
+                   cancel: CancelToken | None = None) -> torch.Tensor:
     """One FlowMDM chain over segments `lengths` (text_features [1, S, clip]) → features [T, J] (CPU).
 
-    With `known` / `weight` [T, J] the x0 prediction is overwritten where weight is 1 (blended where
-    it lies in (0, 1)) at every step, and the result holds `known` exactly there.
+    `keep` holds frames of an earlier result (editing); the result equals it exactly where its
+    weight is 1. `path` holds a root path's channels, applied on top.
     """
     config, device = model.config, options.device
     if _model_device(model) != device:
@@ -200,11 +208,10 @@ def denoise_frames(model, options: SamplingOptions, text_features: torch.Tensor,
     x_T = torch.randn((1, sum(lengths), config.feature_dim), generator=generator).to(device)
     denoise = GuidedDenoiser(model, text_features, torch.tensor([lengths], device=device), options.guidance,
                              options.bpe_fraction, schedule.num_timesteps, options.precision.autocast)
-    if known is not None:
-        known, weight = known.to(device)[None], weight.to(device)[None]
-        alphas = diffusion.official_schedule(config.diffusion_steps, config.diffusion_steps).alphas_cumprod \
-            if renoise else None
-        denoise = inpainted(denoise, known, weight, project, alphas, generator)
+    alphas = diffusion.official_schedule(config.diffusion_steps, config.diffusion_steps).alphas_cumprod
+    for known in (keep, path):
+        if known is not None:
+            denoise = inpainted(denoise, known.to(device).batched(), alphas, generator)
     denoise = cancellable(denoise, cancel, schedule.num_steps)
     was_training = model.training
     model.eval()
@@ -212,8 +219,9 @@ def denoise_frames(model, options: SamplingOptions, text_features: torch.Tensor,
         x0 = sampler_named(options.sampler)(denoise, x_T, schedule, generator=generator, callback=callback)
     finally:
         model.train(was_training)
-    if known is not None:  # the last step's posterior mean is x̂0 up to rounding: make it exact
-        x0 = blend_known(x0, known, (weight == 1) if weight.dtype != torch.bool else weight)
+    if keep is not None:  # the last step's posterior mean is x̂0 up to rounding: make it exact
+        weight = keep.weight.to(device)[None]
+        x0 = blend_known(x0, keep.values.to(device)[None], weight if weight.dtype == torch.bool else weight == 1)
     return x0[0].float().cpu()
 
 
@@ -251,8 +259,8 @@ def compose(model, segments, steps: int = 50, guidance: float | None = None,
     options = SamplingOptions.checked(config, steps, guidance, bpe_fraction, seed, device, precision, sampler)
     paths = check_paths(paths, len(lengths))
     text_features = _encode_texts(model, texts, options.device)
-    known, weight, project = path_known(model.codec, lengths, paths, path_heading)
+    path = path_known(model.codec, lengths, paths, path_heading, release_below=path_release(config))
     generator = torch.Generator().manual_seed(options.seed)
-    features = denoise_frames(model, options, text_features, lengths, generator, known, weight, project,
+    features = denoise_frames(model, options, text_features, lengths, generator, path=path,
                               callback=progress, cancel=cancel)
     return motion_from_features(model, features, texts, lengths, skeleton, paths)

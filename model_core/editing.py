@@ -24,7 +24,8 @@ import numpy as np
 import torch
 
 from .composition import (Motion, SamplingOptions, _encode_texts, denoise_frames, motion_from_features,
-                          validate_segments)
+                          path_release, validate_segments)
+from .inpainting import KnownFeatures
 from .path_features import check_paths, path_known
 from .identity import model_fingerprint
 from .sampler import CancelToken
@@ -278,45 +279,34 @@ def _sample_edit(model, options: SamplingOptions, previous: Motion, texts, lengt
             known[start:start + n] = old[source:source + n]
         start += n
     weight = edit_weights(lengths, sources, blend, config.feature_dim, blend_mode)
-    # a regenerated strip with a path: its path channels are known too
-    path_values, path_weight, _ = path_known(model.codec, lengths, paths, path_heading)
-    if path_values is not None:
-        use = path_weight > 0
-        known[use], weight[use] = path_values[use], 1.0
     windows = edit_windows(weight, context)
     features = known.clone()
     if windows:
         text_features = _encode_texts(model, list(texts), options.device)[0]     # [S, clip]
-        starts = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(int)
+        starts = np.concatenate([[0], np.cumsum(lengths)]).astype(int)
         total_steps = options.steps * len(windows)
         for number, (a, b) in enumerate(windows):
             indices, counts = _window_segments(lengths, a, b)
             edited = [i for i in indices if sources[i] is None]
             generator = torch.Generator().manual_seed(_window_seed(options.seed, edited, seeds))
-            window_paths = [paths[i] if sources[i] is None else None for i in indices]
-            project = _window_projection(model, lengths, indices, counts, window_paths, path_heading,
-                                         features, a, starts)
+            keep = KnownFeatures(known[a:b], weight[a:b], renoise=renoise)
+            path = _window_path(model, indices, counts, paths, sources, path_heading, features, a, starts)
             callback = None if progress is None else (
                 lambda done, total, offset=number * options.steps: progress(offset + done, total_steps))
             features[a:b] = denoise_frames(model, options, text_features[indices][None], counts, generator,
-                                           known[a:b], weight[a:b], project, callback=callback, cancel=cancel,
-                                           renoise=renoise)
+                                           keep, path, callback=callback, cancel=cancel)
     return motion_from_features(model, features, texts, lengths, skeleton,
                                 output_paths if output_paths is not None else paths)
 
 
-def _window_projection(model, lengths, indices, counts, window_paths, path_heading, features, a, starts):
-    """The per-step path projection for a window (path frames relative to the window's start)."""
-    if not any(p is not None for p in window_paths):
+def _window_path(model, indices, counts, paths, sources, path_heading, features, a, starts):
+    """The paths of a window's regenerated strips, in window frames (a regenerated strip lies wholly
+    inside its window); HumanML3D's heading is integrated over the kept frames before the window."""
+    local = [paths[i] if sources[i] is None and starts[i] >= a else None for i in indices]
+    if not any(p is not None for p in local):
         return None
-    # the paths' frames in window coordinates: a path strip lies wholly inside its window
-    local = [None] * len(counts)
-    for k, i in enumerate(indices):
-        if window_paths[k] is not None and int(starts[i]) >= a:
-            local[k] = window_paths[k]
     heading_before = None
     if model.codec.kind == "humanml" and a > 0:
-        yaw = model.codec.denormalize(features[:a])[:, 0].double()
-        heading_before = yaw.sum()[None]
-    _, _, project = path_known(model.codec, counts, local, path_heading, heading_before)
-    return project
+        heading_before = model.codec.denormalize(features[:a])[:, 0].double().sum()[None]
+    return path_known(model.codec, counts, local, path_heading, heading_before,
+                      release_below=path_release(model.config))

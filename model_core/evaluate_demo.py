@@ -63,13 +63,13 @@ def editing_report(model, scenes, reference, steps_list, args) -> str:
     lines = []
     for steps in steps_list:
         variants = {
-            "default: smooth 0.5 s + re-noised known, context 1 H": {},
-            "hard mask (official hook alone), context 1 H": dict(blend=0, renoise=False),
-            "smooth 0.5 s, no re-noising": dict(renoise=False),
-            "free 0.25 s margin + re-noised": dict(blend=fps // 4, blend_mode="free"),
+            "regenerate (default: smoothstep 0.5 s, re-noised known, context 1 H)": {},
+            "hard mask (the official hook alone)": dict(blend=0, renoise=False),
+            "smoothstep 0.5 s, known not re-noised": dict(renoise=False),
+            "linear ramp 0.5 s": dict(blend_mode="linear"),
+            "free margin 0.25 s": dict(blend=fps // 4, blend_mode="free"),
             "default, context 0.5 H": dict(context=horizon // 2),
             "default, context 2 H": dict(context=2 * horizon),
-            "default, whole timeline": dict(context=100_000),
         }
         baseline, results = evaluate_editing(model, scenes, reference, steps, seed=args.seed, variants=variants,
                                              precision=args.precision, progress=say)

@@ -9,6 +9,7 @@ heading the body already has, which the prediction decides).
 """
 from __future__ import annotations
 
+from dataclasses import dataclass, replace
 from typing import Callable
 
 import torch
@@ -25,21 +26,45 @@ def blend_known(x0: torch.Tensor, known: torch.Tensor, weight: torch.Tensor) -> 
     return torch.lerp(x0, known.to(x0.dtype), weight.to(x0.dtype))
 
 
-def inpainted(denoise: Denoiser, known: torch.Tensor, weight: torch.Tensor,
-              project: Projection | None = None, renoise: torch.Tensor | None = None,
-              generator: torch.Generator | None = None) -> Denoiser:
-    """A denoiser whose x̂0 holds `known` [.., T, J] where `weight` [.., T, J] (bool or [0, 1]) says so.
+@dataclass
+class KnownFeatures:
+    """Features the x0 prediction must hold: `values` [.., T, J] where `weight` [.., T, J] is 1
+    (bool, or a blend in [0, 1]), optionally with a prediction-dependent `project`.
 
-    `project` (optional) runs after the overwrite, for constraints computed from the prediction.
-    `renoise` (ᾱ of the training chain, [num_timesteps]) also shows the network the known frames
-    noised to the step's level, q_sample(known, t), in place of the chain's own x_t (RePaint's input).
+    `renoise` also shows the network the known frames noised to the step's level, q_sample(values, t),
+    in place of the chain's own x_t (RePaint's input). `release_below` leaves the steps with original
+    timestep t < release_below unconstrained, so the last, fine steps can settle details (a gait on a
+    path) the constraint would otherwise dictate frame by frame.
     """
+
+    values: torch.Tensor
+    weight: torch.Tensor
+    project: Projection | None = None
+    renoise: bool = False
+    release_below: int = 0
+
+    def to(self, device) -> "KnownFeatures":
+        return replace(self, values=self.values.to(device), weight=self.weight.to(device))
+
+    def batched(self) -> "KnownFeatures":
+        return replace(self, values=self.values[None], weight=self.weight[None])
+
+
+def inpainted(denoise: Denoiser, known: KnownFeatures, alphas_cumprod: torch.Tensor | None = None,
+              generator: torch.Generator | None = None) -> Denoiser:
+    """A denoiser whose x̂0 holds `known` (see KnownFeatures); `alphas_cumprod` [num_timesteps] of the
+    training chain is needed for `renoise`."""
+    if known.renoise and alphas_cumprod is None:
+        raise ValueError("renoise needs the training chain's alphas_cumprod")
+
     def denoise_inpainted(x_t: torch.Tensor, t: int) -> torch.Tensor:
-        if renoise is not None:
-            alpha_bar = float(renoise[t])
+        if t < known.release_below:
+            return denoise(x_t, t)
+        if known.renoise:
+            alpha_bar = float(alphas_cumprod[t])
             noise = torch.randn(x_t.shape, generator=generator, dtype=x_t.dtype).to(x_t.device)
-            noised = alpha_bar ** 0.5 * known.to(x_t.dtype) + (1 - alpha_bar) ** 0.5 * noise
-            x_t = blend_known(x_t, noised, weight)
-        x0 = blend_known(denoise(x_t, t), known, weight)
-        return project(x0) if project is not None else x0
+            noised = alpha_bar ** 0.5 * known.values.to(x_t.dtype) + (1 - alpha_bar) ** 0.5 * noise
+            x_t = blend_known(x_t, noised, known.weight)
+        x0 = blend_known(denoise(x_t, t), known.values, known.weight)
+        return known.project(x0) if known.project is not None else x0
     return denoise_inpainted

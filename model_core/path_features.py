@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from .inpainting import KnownFeatures
 from .paths import positions_along, validate_path
 from .rotations import matrix_to_rotation_6d_rows, rotation_6d_rows_to_matrix
 
@@ -145,11 +146,12 @@ def humanml_path(codec, constraint: PathConstraint, known: torch.Tensor, weight:
 
 
 def path_known(codec, lengths: list[int], paths: list, heading: bool = False,
-               heading_before: torch.Tensor | None = None):
-    """Known features, weights [T, J] and the per-step projection for the segments' paths (None
-    entries have none); (None, None, None) when no segment has a path."""
+               heading_before: torch.Tensor | None = None, release_below: int = 0) -> KnownFeatures | None:
+    """The known root channels and per-step projection for the segments' paths (None entries have
+    none); None when no segment has a path. `heading_before` [1]: HumanML3D heading integrated over
+    the frames before these segments."""
     if not any(p is not None for p in paths):
-        return None, None, None
+        return None
     total = sum(lengths)
     known = torch.zeros(total, codec.feature_dim)
     weight = torch.zeros(total, codec.feature_dim)
@@ -167,7 +169,7 @@ def path_known(codec, lengths: list[int], paths: list, heading: bool = False,
             babel_path(codec, constraint, known, weight)
     if heading and codec.kind != "humanml":
         projections.append(babel_heading_projection(codec, constraints))
-    return known, weight, _chain(projections)
+    return KnownFeatures(known, weight, _chain(projections), release_below=release_below)
 
 
 def _chain(projections):

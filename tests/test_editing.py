@@ -11,7 +11,7 @@ from model_core import diffusion, editing, sampler
 from model_core.codecs import BabelCodec, HumanMLCodec
 from model_core.composition import Cancelled, Motion, compose
 from model_core.editing import EditError, continue_from, plan_edit, regenerate
-from model_core.inpainting import inpainted
+from model_core.inpainting import KnownFeatures, inpainted
 from model_core.path_features import PathConstraint, humanml_path
 from model_core.paths import positions_along, validate_path
 from model_core.text import LearnedTextConfig, LearnedTextEncoder
@@ -57,7 +57,7 @@ def test_inpainting_holds_the_known_frames_in_every_step_of_both_samplers(name):
         seen.append(torch.equal(x0[mask], known[mask]) and bool((x0[~mask] == 5.0).all()))
         return x0
 
-    wrapped = inpainted(denoise, known, mask)
+    wrapped = inpainted(denoise, KnownFeatures(known, mask))
     x_T = torch.randn(1, 10, 4, generator=torch.Generator().manual_seed(1))
     out = sampler.SAMPLERS[name](check, x_T, diffusion.official_schedule(6), generator=torch.Generator())
     assert seen == [True] * 6
@@ -66,7 +66,7 @@ def test_inpainting_holds_the_known_frames_in_every_step_of_both_samplers(name):
 
 def test_soft_weight_blends_prediction_and_known():
     known, weight = torch.ones(1, 3, 1), torch.tensor([0.0, 0.5, 1.0]).reshape(1, 3, 1)
-    x0 = inpainted(lambda x, t: torch.zeros_like(x), known, weight)(torch.zeros(1, 3, 1), 10)
+    x0 = inpainted(lambda x, t: torch.zeros_like(x), KnownFeatures(known, weight))(torch.zeros(1, 3, 1), 10)
     assert x0.flatten().tolist() == [0.0, 0.5, 1.0]
 
 
@@ -240,6 +240,7 @@ def test_humanml_path_channels_decode_to_the_path():
     known, weight = torch.zeros(60, 263), torch.zeros(60, 263)
     path = validate_path([[0, 0], [1.0, 0], [1.0, -1.0]])
     project = humanml_path(codec, PathConstraint(path, 20, 40), known, weight, None)
+    assert project is not None
     x0 = torch.where(weight > 0, known, codec.normalize(torch.zeros(60, 263)))
     x0 = project(torch.randn(1, 60, 263) * 0 + x0[None])[0]
     from model_core.codecs import to_z_up
@@ -251,3 +252,21 @@ def test_humanml_path_channels_decode_to_the_path():
 def test_compose_refuses_a_path_list_of_the_wrong_length(babel_model):
     with pytest.raises(ValueError, match="one entry per segment"):
         compose(babel_model, SEGMENTS, steps=1, paths=[None])
+
+
+def test_a_released_constraint_leaves_the_last_steps_free():
+    known = KnownFeatures(torch.ones(1, 4, 2), torch.ones(1, 4, 2, dtype=torch.bool), release_below=100)
+    wrapped = inpainted(lambda x, t: torch.zeros_like(x), known)
+    assert bool((wrapped(torch.zeros(1, 4, 2), 500) == 1).all())
+    assert bool((wrapped(torch.zeros(1, 4, 2), 99) == 0).all())
+
+
+def test_renoise_shows_the_network_the_known_frames_at_the_step_noise_level():
+    seen = []
+    values = torch.full((1, 3, 1), 2.0)
+    weight = torch.tensor([True, False, True]).reshape(1, 3, 1)
+    alphas = diffusion.official_schedule(1000).alphas_cumprod
+    wrapped = inpainted(lambda x, t: seen.append(x.clone()) or torch.zeros_like(x),
+                        KnownFeatures(values, weight, renoise=True), alphas, torch.Generator().manual_seed(0))
+    wrapped(torch.full((1, 3, 1), 7.0), 0)  # at t = 0, q_sample(known) is the known value almost exactly
+    assert abs(float(seen[0][0, 0, 0]) - 2.0) < 0.05 and float(seen[0][0, 1, 0]) == 7.0

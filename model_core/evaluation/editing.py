@@ -29,6 +29,8 @@ class EditResult:
     correct: int
     total: int
     seconds: float              # mean time of one regenerate call
+    windows: list = None        # per composition: its boundary windows (for the bootstrap)
+    ratio_interval: tuple = ()  # 90 % bootstrap intervals of PJ / full and AUJ / full
 
 
 def _replacement(composition: Composition, index: int) -> tuple[str, str]:
@@ -81,9 +83,13 @@ def boundary_windows(motion, index: int) -> np.ndarray:
 def evaluate_editing(model, compositions: list[Composition], reference: RealReference, steps: int,
                      seed: int = 0, variants: dict[str, dict] | None = None, precision: str = "auto",
                      progress=None) -> tuple[EditResult, list[EditResult]]:
-    """The full-compose baseline and one result per editing variant (regenerate keyword arguments)."""
+    """The full-compose baseline and one result per editing variant (regenerate keyword arguments).
+
+    A second full compose of each new timeline with another seed shows how much PJ / AUJ move by
+    chance alone; every ratio comes with a 90 % bootstrap interval over the compositions.
+    """
     variants = variants or {"regenerate": {}}
-    full_windows, full_correct, total = [], 0, 0
+    full_windows, other_windows, full_correct, other_correct, total = [], [], 0, 0, 0
     sources, edits = [], []
     for number, composition in enumerate(compositions):
         index, actions, segments = edited_timeline(composition)
@@ -91,13 +97,18 @@ def evaluate_editing(model, compositions: list[Composition], reference: RealRefe
         full = compose(model, segments, steps=steps, seed=seed + number, precision=precision)
         full_windows.append(boundary_windows(full, index))
         full_correct += _correct(reference, full, index, actions[index])
+        other = compose(model, segments, steps=steps, seed=seed + number + 1000, precision=precision)
+        other_windows.append(boundary_windows(other, index))
+        other_correct += _correct(reference, other, index, actions[index])
         total += 1
         edits.append((index, actions, segments))
         if progress:
             progress(f"editing: full composes {number + 1}/{len(compositions)}")
     peak, area = smoothness(np.concatenate(full_windows), reference.jerk_reference)
-    baseline = EditResult("full compose", 0.0, peak, area, full_correct, total, float("nan"))
-    results = []
+    baseline = EditResult("full compose", 0.0, peak, area, full_correct, total, float("nan"), full_windows)
+    peak, area = smoothness(np.concatenate(other_windows), reference.jerk_reference)
+    results = [EditResult("full compose, another seed (chance)", float("nan"), peak, area, other_correct, total,
+                          float("nan"), other_windows)]
     for name, kwargs in variants.items():
         windows, correct, change, seconds = [], 0, 0.0, []
         for number, ((index, actions, segments), source) in enumerate(zip(edits, sources)):
@@ -110,10 +121,26 @@ def evaluate_editing(model, compositions: list[Composition], reference: RealRefe
             windows.append(boundary_windows(edited, index))
             correct += _correct(reference, edited, index, actions[index])
         peak, area = smoothness(np.concatenate(windows), reference.jerk_reference)
-        results.append(EditResult(name, change, peak, area, correct, total, float(np.mean(seconds))))
+        results.append(EditResult(name, change, peak, area, correct, total, float(np.mean(seconds)), windows))
         if progress:
             progress(f"editing: {name} done")
+    for result in results:
+        result.ratio_interval = bootstrap_ratios(result.windows, baseline.windows, reference.jerk_reference)
     return baseline, results
+
+
+def bootstrap_ratios(windows: list, baseline: list, jerk_reference: float, draws: int = 300,
+                     seed: int = 0) -> tuple[tuple[float, float], tuple[float, float]]:
+    """90 % intervals of PJ / PJ_full and AUJ / AUJ_full, resampling whole compositions."""
+    rng = np.random.default_rng(seed)
+    ratios = []
+    for _ in range(draws):
+        pick = rng.integers(0, len(windows), len(windows))
+        a = smoothness(np.concatenate([windows[i] for i in pick]), jerk_reference)
+        b = smoothness(np.concatenate([baseline[i] for i in pick]), jerk_reference)
+        ratios.append((a[0] / b[0], a[1] / b[1]))
+    low, high = np.percentile(np.asarray(ratios), [5, 95], axis=0)
+    return (float(low[0]), float(high[0])), (float(low[1]), float(high[1]))
 
 
 def _correct(reference: RealReference, motion, index: int, action: str) -> int:
@@ -123,15 +150,19 @@ def _correct(reference: RealReference, motion, index: int, action: str) -> int:
 
 
 def editing_table(baseline: EditResult, results: list[EditResult]) -> str:
-    lines = ["| sampling | kept strips: max Δ rotation beyond 0.5 s | PJ | AUJ | PJ / full | AUJ / full | "
+    lines = ["| sampling | kept strips: max Δ rotation beyond 0.5 s | PJ | AUJ | PJ / full (90 % CI) | AUJ / full (90 % CI) | "
              "regenerated strip's action | s per edit |",
              "|---|---:|---:|---:|---:|---:|---:|---:|",
              f"| {baseline.name} | – | {baseline.peak_jerk:.4f} | {baseline.area_under_jerk:.3f} | 1.00 | 1.00 | "
              f"{baseline.correct}/{baseline.total} | – |"]
     for r in results:
-        lines.append(f"| {r.name} | {r.kept_change:.1e} | {r.peak_jerk:.4f} | {r.area_under_jerk:.3f} | "
-                     f"{r.peak_jerk / baseline.peak_jerk:.2f} | {r.area_under_jerk / baseline.area_under_jerk:.2f} | "
-                     f"{r.correct}/{r.total} | {r.seconds:.2f} |")
+        (pj_low, pj_high), (auj_low, auj_high) = r.ratio_interval
+        change = "–" if np.isnan(r.kept_change) else f"{r.kept_change:.1e}"
+        seconds = "–" if np.isnan(r.seconds) else f"{r.seconds:.2f}"
+        lines.append(f"| {r.name} | {change} | {r.peak_jerk:.4f} | {r.area_under_jerk:.3f} | "
+                     f"{r.peak_jerk / baseline.peak_jerk:.2f} ({pj_low:.2f}–{pj_high:.2f}) | "
+                     f"{r.area_under_jerk / baseline.area_under_jerk:.2f} ({auj_low:.2f}–{auj_high:.2f}) | "
+                     f"{r.correct}/{r.total} | {seconds} |")
     return "\n".join(lines)
 
 
@@ -147,7 +178,7 @@ PATH_SHAPES = {
     "L-turn": lambda length: [[0.0, 0.0], [length / 2, 0.0], [length / 2, length / 2]],
     "arc": lambda length: _arc(length / (np.pi / 2), 90.0),
 }
-PATH_ACTIONS = {"walk forward": 3.0, "run": 6.0}   # metres over a 3-s strip
+PATH_ACTIONS = {"walk forward": 2.5, "run": 5.0}   # metres over a 3-s strip: the demo model's own pace
 
 
 def distance_to_polyline(points: np.ndarray, polyline: np.ndarray) -> np.ndarray:
@@ -160,17 +191,22 @@ def distance_to_polyline(points: np.ndarray, polyline: np.ndarray) -> np.ndarray
 
 def evaluate_paths(model, steps: int, seed: int = 0, precision: str = "auto", heading: bool = False):
     """Rows (action, shape, mean distance m, max distance m, foot skating m/s) for walk and run strips
-    on each path."""
+    on each path. Paths start in the direction the body faces (as an animator draws them in front
+    of the character): each shape is turned to the facing of the same compose without a path."""
     fps = model.config.fps
     frames = int(round(3 * fps))
     rows = []
     for action, length in PATH_ACTIONS.items():
+        segments = [("stand still", int(fps * 1.5)), (action, frames), ("stand still", int(fps * 1.5))]
+        start = segments[0][1]
+        free = compose(model, segments, steps=steps, seed=seed, precision=precision)
+        forward = free.rotations[start - 1, 0, :2, 2]
+        c, s = forward / np.linalg.norm(forward)
+        turn = np.array([[c, -s], [s, c]])
         for shape, make in PATH_SHAPES.items():
-            path = make(length)
-            segments = [("stand still", int(fps * 1.5)), (action, frames), ("stand still", int(fps * 1.5))]
+            path = (np.asarray(make(length)) @ turn.T).tolist()
             motion = compose(model, segments, steps=steps, seed=seed, precision=precision,
                              paths=[None, path, None], path_heading=heading)
-            start = segments[0][1]
             pelvis = np.asarray(motion.joints[start - 1: start + frames, 0, :2], np.float64)
             polyline = np.asarray(path) - path[0] + pelvis[0]
             distance = distance_to_polyline(pelvis[1:], polyline)
