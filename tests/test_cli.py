@@ -188,3 +188,12 @@ def test_stale_temporaries_of_dead_writers_are_removed_and_live_ones_kept(tmp_pa
         path.write_bytes(b"x")
     assert remove_stale_temporaries(tmp_path) == [stale]
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted([live.name, user.name])
+
+
+def test_from_may_not_be_overwritten_by_its_own_result(tmp_path, checkpoint, capsys):
+    first = tmp_path / "first.npz"
+    assert _compose(_timeline(tmp_path), first, checkpoint) == 0
+    kept = first.read_bytes()
+    assert _compose(_timeline(tmp_path), first, checkpoint, "--from", first, "--overwrite") == 2
+    assert "is also an input of this command (" in capsys.readouterr().err
+    assert first.read_bytes() == kept

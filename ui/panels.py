@@ -54,6 +54,7 @@ def draw_generate(layout, context):
     row = layout.row(align=True)
     row.prop(scene.flowmdm, "seed")
     row.prop(scene.flowmdm, "new_seed_each_take", text="", icon='FILE_REFRESH')
+    layout.prop(scene.flowmdm, "fit_scene_range")
     if job.running:
         if hasattr(layout, "progress"):
             layout.progress(factor=job.progress, type='BAR', text=job.status)
@@ -91,8 +92,13 @@ def draw_takes(layout, context):
         return
     active = takes.active_take(ob)
     for action in takes.list_takes(ob):
+        row = layout.row(align=True)
         icon = 'RADIOBUT_ON' if action == active else 'RADIOBUT_OFF'
-        layout.operator("flowmdm.take_set", text=action.name, icon=icon, depress=action == active).action_name = action.name
+        row.operator("flowmdm.take_set", text="", icon=icon, depress=action == active).action_name = action.name
+        row.prop(action, "name", text="")  # takes are found by tag, so renaming is safe
+        if int(action.get(takes.TAKE_NUMBER, 0)) > 0:
+            row.operator("flowmdm.take_reproduce", text="", icon='FILE_REFRESH').action_name = action.name
+            row.operator("flowmdm.take_delete", text="", icon='X').action_name = action.name
 
 
 def draw_jerk(layout, context):
@@ -100,6 +106,13 @@ def draw_jerk(layout, context):
     from ..flowmdm_blender.trajectories import read_transition_metrics
     layout.operator("flowmdm.trajectories_refresh", icon='CURVE_PATH')
     layout.operator("flowmdm.trajectories_toggle", icon='HIDE_OFF')
+    space = context.space_data
+    if space is not None and space.type == 'VIEW_3D':
+        shown = space.shading.color_type == 'VERTEX'
+        layout.operator("flowmdm.show_jerk_colors", icon='COLOR',
+                        text="Back to Previous Colours" if shown else "Show Jerk Colours in This View").enable = not shown
+    layout.prop(context.scene.flowmdm, "jerk_normalization", text="")
+    draw_jerk_legend(layout.box(), context.scene.flowmdm.jerk_normalization)
     ob = find_armature(context.scene)
     metrics = read_transition_metrics(ob) if ob is not None else []
     if not metrics:
@@ -111,6 +124,25 @@ def draw_jerk(layout, context):
         grid.label(text=f"{entry['from']} → {entry['to']}")
         grid.label(text=f"{entry['peak_jerk']:.3f}")
         grid.label(text=f"{entry['auj']:.3f}")
+
+
+LEGEND_TRACKS = (("Root", "blue", 'COLORSET_04_VEC'), ("Left hand", "purple", 'COLORSET_06_VEC'),
+                 ("Right hand", "green", 'COLORSET_03_VEC'))
+LEGEND_SCALE = {
+    'TAKE': ("Light: the jerk this take usually has (its median)",
+             "Dark: 2 standard deviations from it or more"),
+    'FIXED': ("Light: real motion's jerk (J_GT) or less",
+              "Dark: 5 × J_GT or more, the same in every take"),
+}
+
+
+def draw_jerk_legend(layout, scale: str) -> None:
+    """What the trajectory colours mean: one hue per track, brightness for jerk."""
+    col = layout.column(align=True)
+    for track, colour, icon in LEGEND_TRACKS:
+        col.label(text=f"{track}: {colour}", icon=icon)
+    for line in LEGEND_SCALE[scale]:
+        col.label(text=line)
 
 
 SECTIONS = (
