@@ -106,6 +106,12 @@ def parse_shard(text: str | None) -> tuple[int, int]:
 def _check_outputs(job: Job, args) -> None:
     """Symlinks, folders and the job's own inputs are refused whatever --overwrite says."""
     inputs = [job.timeline, args.checkpoint, args.clip, args.smpl]
+    resolved = [path.resolve() for path in job.outputs()]
+    if len(set(resolved)) < len(resolved):
+        raise BatchError(f"two outputs of {job.timeline.name} are the same file "
+                         f"({next(p for p in resolved if resolved.count(p) > 1)}); give each its own path")
+    if args.summary is not None and args.summary.resolve() in resolved:
+        raise BatchError(f"--summary {args.summary} is also an output of {job.timeline.name}; choose another path")
     for path in job.outputs():
         try:
             model_core.check_output(path, inputs, overwrite=True, flag="output")
