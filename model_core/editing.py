@@ -32,11 +32,13 @@ from .sampler import CancelToken
 from .skeleton import Skeleton
 
 # Chosen by measurement (README, "Editing"): over the 0.5 s of kept frames beside an edit the known
-# motion is blended in with a smoothstep ramp, the network sees the known frames re-noised to each
-# step's level (RePaint's input), and one relative horizon H of kept context on each side is
-# denoised with the edit. Hard masks were 1.5x as jerky at the boundaries as a full compose.
+# motion is held exactly in the noisy first half of the chain (t ≥ RAMP_FROM · T) and blended in
+# with a smoothstep ramp in the second half; the network sees the known frames re-noised to each
+# step's level (RePaint's input); one relative horizon H of kept context on each side is denoised
+# with the edit. The official hook alone (a hard mask) was 1.7x as jerky as a full compose.
 BLEND_SECONDS = 0.5
 CONTEXT_HORIZONS = 1.0
+RAMP_FROM = 0.5
 
 
 class EditError(ValueError):
@@ -202,7 +204,8 @@ def regenerate(model, previous: Motion, segments, strips=(), steps: int = 50, gu
                progress: Callable[[int, int], None] | None = None, cancel: CancelToken | None = None,
                skeleton: Skeleton | None = None, paths: list | None = None, path_heading: bool = False,
                seeds: list[int] | None = None, blend: int | None = None,
-               context: int | None = None, blend_mode: str = "smooth", renoise: bool = True) -> Motion:
+               context: int | None = None, blend_mode: str = "smooth", renoise: bool = True,
+               ramp_from: float = RAMP_FROM) -> Motion:
     """The new timeline `segments`, keeping every strip of `previous` that did not change.
 
     Changed, inserted and appended strips, and those listed in `strips` (0-based), are sampled
@@ -221,7 +224,7 @@ def regenerate(model, previous: Motion, segments, strips=(), steps: int = 50, gu
     plan = plan_edit(previous, list(zip(texts, lengths)), strips, paths)
     return _sample_edit(model, options, previous, texts, lengths, plan.sources, paths, path_heading,
                         seeds, blend, context, progress, cancel, skeleton, blend_mode=blend_mode,
-                        renoise=renoise)
+                        renoise=renoise, ramp_from=ramp_from)
 
 
 def continue_from(model, previous: Motion, segments, at_frame: int | None = None, steps: int = 50,
@@ -266,7 +269,8 @@ def continue_from(model, previous: Motion, segments, at_frame: int | None = None
 
 def _sample_edit(model, options: SamplingOptions, previous: Motion, texts, lengths, sources, paths,
                  path_heading, seeds, blend, context, progress, cancel, skeleton,
-                 output_paths=None, blend_mode: str = "smooth", renoise: bool = True) -> Motion:
+                 output_paths=None, blend_mode: str = "smooth", renoise: bool = True,
+                 ramp_from: float = RAMP_FROM) -> Motion:
     """Assemble the known frames, denoise each window around an edit, and decode the whole."""
     config = model.config
     blend = blend_frames(config) if blend is None else int(blend)
@@ -289,7 +293,8 @@ def _sample_edit(model, options: SamplingOptions, previous: Motion, texts, lengt
             indices, counts = _window_segments(lengths, a, b)
             edited = [i for i in indices if sources[i] is None]
             generator = torch.Generator().manual_seed(_window_seed(options.seed, edited, seeds))
-            keep = KnownFeatures(known[a:b], weight[a:b], renoise=renoise)
+            keep = KnownFeatures(known[a:b], weight[a:b], renoise=renoise,
+                                 ramp_below=int(round(ramp_from * config.diffusion_steps)))
             path = _window_path(model, indices, counts, paths, sources, path_heading, features, a, starts)
             callback = None if progress is None else (
                 lambda done, total, offset=number * options.steps: progress(offset + done, total_steps))

@@ -63,10 +63,13 @@ def editing_report(model, scenes, reference, steps_list, args) -> str:
     lines = []
     for steps in steps_list:
         variants = {
-            "regenerate (default: smoothstep 0.5 s, re-noised known, context 1 H)": {},
+            "regenerate (default: 0.5 s margin held in the noisy half, then smoothstep; re-noised known; "
+            "context 1 H)": {},
             "hard mask (the official hook alone)": dict(blend=0, renoise=False),
+            "smoothstep 0.5 s at every step": dict(ramp_from=1.0),
             "smoothstep 0.5 s, known not re-noised": dict(renoise=False),
             "linear ramp 0.5 s": dict(blend_mode="linear"),
+            "ramp in the last 10 % of the chain only": dict(ramp_from=0.1),
             "free margin 0.25 s": dict(blend=fps // 4, blend_mode="free"),
             "default, context 0.5 H": dict(context=horizon // 2),
             "default, context 2 H": dict(context=2 * horizon),

@@ -34,7 +34,9 @@ class KnownFeatures:
     `renoise` also shows the network the known frames noised to the step's level, q_sample(values, t),
     in place of the chain's own x_t (RePaint's input). `release_below` leaves the steps with original
     timestep t < release_below unconstrained, so the last, fine steps can settle details (a gait on a
-    path) the constraint would otherwise dictate frame by frame.
+    path) the constraint would otherwise dictate frame by frame. `ramp_below` holds every frame
+    with a weight > 0 exactly in the noisy steps (t ≥ ramp_below), so the new motion is shaped to
+    meet the kept one, and blends the soft ramp only in the later steps.
     """
 
     values: torch.Tensor
@@ -42,6 +44,7 @@ class KnownFeatures:
     project: Projection | None = None
     renoise: bool = False
     release_below: int = 0
+    ramp_below: int | None = None  # with a soft weight: ramp only at t < ramp_below, hold exactly above
 
     def to(self, device) -> "KnownFeatures":
         return replace(self, values=self.values.to(device), weight=self.weight.to(device))
@@ -60,11 +63,14 @@ def inpainted(denoise: Denoiser, known: KnownFeatures, alphas_cumprod: torch.Ten
     def denoise_inpainted(x_t: torch.Tensor, t: int) -> torch.Tensor:
         if t < known.release_below:
             return denoise(x_t, t)
+        weight = known.weight
+        if known.ramp_below is not None and t >= known.ramp_below:
+            weight = (weight > 0).to(weight.dtype)
         if known.renoise:
             alpha_bar = float(alphas_cumprod[t])
             noise = torch.randn(x_t.shape, generator=generator, dtype=x_t.dtype).to(x_t.device)
             noised = alpha_bar ** 0.5 * known.values.to(x_t.dtype) + (1 - alpha_bar) ** 0.5 * noise
-            x_t = blend_known(x_t, noised, known.weight)
-        x0 = blend_known(denoise(x_t, t), known.values, known.weight)
+            x_t = blend_known(x_t, noised, weight)
+        x0 = blend_known(denoise(x_t, t), known.values, weight)
         return known.project(x0) if known.project is not None else x0
     return denoise_inpainted
