@@ -4,16 +4,19 @@
 `run_request` runs the engine on those values (on the worker thread, never touching bpy);
 `apply_result` writes the motion into the scene on the main thread as a new take.
 `generate_blocking` chains them for background mode, tests and the batch command.
+A request is a "compose" (every strip), a "regenerate" (some strips of a previous take, the rest
+kept) or a "continue" (a previous take up to a frame, then new strips); edit_requests.py builds the
+last two from the scene.
 """
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable
 
 from . import jobs, model_cache
 from .engine import submodule
-from .strips import Strip, TrainedRange, has_errors, model_segments, validate
+from .strips import Strip, TrainedRange, has_errors, in_time_order, model_segments, validate
 
 # preference enum → the dataset whose trained range applies before a model is loaded
 CHOICE_DATASET = {'DEMO': "procedural", 'BABEL': "babel", 'HUMANML': "humanml", 'CUSTOM': "babel"}
@@ -34,11 +37,22 @@ class Settings:
 
 @dataclass
 class GenerationRequest:
-    strips: list[Strip]
+    strips: list[Strip]  # continue: only the strips after the kept part
     scene_fps: float
     seed: int
     settings: Settings
     scene_name: str = ""
+    kind: str = "compose"  # "compose" | "regenerate" | "continue"
+    previous: object = None  # regenerate / continue: the source take's Motion (take_source.motion_from_action)
+    regenerate: tuple = ()  # regenerate: strips (0-based, time order) redone even if unchanged
+    locked: tuple = ()  # regenerate: strips (time order) that must keep their motion
+    at_frame: int | None = None  # continue: last kept model frame of `previous` (None: its last)
+    frame_start: int | None = None  # continue: the scene frame `previous` starts on
+    kept_strips: list = field(default_factory=list)  # continue: previous' strips that stay (the last cut)
+    paths: list | None = None  # per strip in time order: model-frame [[x, y], ...] or None
+    path_heading: bool = False
+    seeds: list | None = None  # regenerate: one seed per strip (time order)
+    rewrite: list | None = None  # continue: the scene's strip list once the take is written
 
 
 def bundled_checkpoint() -> str:
@@ -96,34 +110,65 @@ def snapshot_request(scene, settings: Settings) -> GenerationRequest:
     issues = validate(strips, scene_fps(scene), trained_range(settings))
     if has_errors(issues):
         raise ValueError("; ".join(issue.message for issue in issues if issue.level == "ERROR"))
+    from .edit_requests import sampled_paths
     return GenerationRequest(strips=strips, scene_fps=scene_fps(scene), seed=scene.flowmdm.seed,
-                             settings=settings, scene_name=scene.name)
+                             settings=settings, scene_name=scene.name, paths=sampled_paths(scene, strips),
+                             path_heading=scene.flowmdm.path_heading)
 
 
 @dataclass
 class Result:
     motion: object  # model_core.composition.Motion
     frame_start: int  # scene frame of the first strip
+    strips: list = field(default_factory=list)  # what the take is made from, time order (take_source)
+    kept: list | None = None  # regenerate: strips kept / regenerated (time order)
+    regenerated: list | None = None
 
 
 def run_request(request: GenerationRequest, progress: Callable[[int, int], None] | None = None, cancel=None) -> Result:
-    """Load (or reuse) the model and compose the strips. Runs off the main thread: no bpy here."""
+    """Load (or reuse) the model and compose, regenerate or continue. Off the main thread: no bpy here."""
+    from .engine import model_core
+
     settings = request.settings
     device = model_cache.resolve_device(settings.device)
     model = model_cache.get_model(settings.checkpoint, settings.clip_path, device)
     segments, frame_start = model_segments(request.strips, request.scene_fps, model.config.fps)
-    motion = submodule("composition").compose(
-        model, segments, steps=settings.steps, guidance=settings.guidance, bpe_fraction=settings.bpe_fraction,
-        seed=request.seed, device=device, progress=progress, cancel=cancel)
-    return Result(motion=motion, frame_start=frame_start)
+    ordered = [request.strips[i] for i in in_time_order(request.strips)]
+    options = dict(steps=settings.steps, guidance=settings.guidance, bpe_fraction=settings.bpe_fraction,
+                   seed=request.seed, device=device, progress=progress, cancel=cancel, paths=request.paths,
+                   path_heading=request.path_heading)
+    if request.kind == "compose":
+        return Result(model_core.compose(model, segments, **options), frame_start, ordered)
+    if request.kind == "regenerate":
+        plan = model_core.plan_edit(request.previous, segments, request.regenerate, request.paths)
+        touched = [i for i in request.locked if i in plan.regenerated]
+        if touched:
+            raise ValueError(f"Strip {touched[0] + 1} ('{segments[touched[0]][0]}') is locked, but its text, length "
+                             f"or path differs from the take: unlock it, or undo the change.")
+        motion = model_core.regenerate(model, request.previous, segments, strips=request.regenerate,
+                                       seeds=request.seeds, **options)
+        return Result(motion, frame_start, ordered, plan.kept, plan.regenerated)
+    if request.kind == "continue":
+        motion = model_core.continue_from(model, request.previous, segments, at_frame=request.at_frame, **options)
+        return Result(motion, request.frame_start, list(request.kept_strips) + ordered)
+    raise ValueError(f"unknown request kind {request.kind!r}: use 'compose', 'regenerate' or 'continue'")
 
 
 def apply_result(scene, request: GenerationRequest, result: Result):
     """Write the motion into `scene` as a new take (main thread); returns apply's TakeInfo."""
     from .apply import apply_motion
 
+    import bpy
+
+    from . import take_source
+    from .properties import write_strips
+
     info = apply_motion(scene, result.motion, seed=request.seed, frame_start=result.frame_start,
                         smpl_model_path=request.settings.smpl_model_path)
+    take_source.store(bpy.data.actions[info.action_name], result.motion, result.strips, result.frame_start,
+                      request.scene_fps)
+    if request.rewrite is not None:
+        write_strips(scene, request.rewrite, scene.flowmdm_strip_index)
     if scene.flowmdm.new_seed_each_take:
         scene.flowmdm.seed = request.seed + 1
     return info
@@ -133,8 +178,10 @@ def cancelled_error() -> type[BaseException]:
     return submodule("composition").Cancelled
 
 
-def generate_blocking(scene, settings: Settings, on_progress: Callable[[jobs.Progress], None] | None = None):
-    """Snapshot, compose and apply on this thread (background mode, tests, batch); returns TakeInfo."""
-    request = snapshot_request(scene, settings)
+def generate_blocking(scene, settings: Settings, on_progress: Callable[[jobs.Progress], None] | None = None,
+                      request: GenerationRequest | None = None):
+    """Snapshot (or take `request`), run and apply on this thread (background mode, tests, batch);
+    returns TakeInfo."""
+    request = request or snapshot_request(scene, settings)
     result = jobs.run_blocking(lambda progress, cancel: run_request(request, progress, cancel), on_progress)
     return apply_result(scene, request, result)

@@ -16,6 +16,15 @@ class FLOWMDM_PG_strip(bpy.types.PropertyGroup):
     text: StringProperty(name="Text", description="What the character does during this strip", default="walk forward")
     start: IntProperty(name="Start", description="First scene frame of the strip", default=1)
     duration: IntProperty(name="Duration", description="Length in scene frames", default=90, min=1)
+    # editing (issue 8): see README "Editing"
+    lock: BoolProperty(name="Lock", description="Keep this strip's motion: Generate (Changed) and Regenerate "
+                       "Selected never regenerate it", default=False)
+    seed: IntProperty(name="Strip Seed", description="Seed used when this strip is regenerated (0: the scene's "
+                      "seed plus the strip's position)", default=0, min=0)
+    select: BoolProperty(name="Select", description="Mark for Regenerate Selected", default=False)
+    path: PointerProperty(name="Path", type=bpy.types.Object, poll=lambda self, ob: ob.type == 'CURVE',
+                          description="A curve (Bezier, NURBS or poly) the body's root follows during this strip, "
+                                      "from where the body is when the strip starts")
 
 
 class FLOWMDM_PG_scene(bpy.types.PropertyGroup):
@@ -23,6 +32,8 @@ class FLOWMDM_PG_scene(bpy.types.PropertyGroup):
     new_seed_each_take: BoolProperty(name="New Seed Each Take", description="Add one to the seed after every take", default=False)
     show_overlay: BoolProperty(name="Show Strips on Timeline", description="Draw the strips as labelled bars over the Timeline", default=True)
     timeline_path: StringProperty(name="Timeline File", subtype='FILE_PATH', default="")
+    path_heading: BoolProperty(name="Face Along Paths", default=False,
+                               description="Turn the body to face along each strip's path (HumanML3D models always do)")
 
 
 class FLOWMDM_PG_job(bpy.types.PropertyGroup):
@@ -62,7 +73,8 @@ def scene_fps(scene) -> float:
 
 def read_strips(scene) -> list[Strip]:
     """The scene's strips as plain dataclasses, in list order."""
-    return [Strip(text=item.text, start=item.start, duration=item.duration) for item in scene.flowmdm_strips]
+    return [Strip(text=item.text, start=item.start, duration=item.duration, lock=item.lock, seed=item.seed,
+                  selected=item.select, path=item.path) for item in scene.flowmdm_strips]
 
 
 def write_strips(scene, strips: list[Strip], active: int | None = None) -> None:
@@ -72,5 +84,6 @@ def write_strips(scene, strips: list[Strip], active: int | None = None) -> None:
     for strip in strips:
         item = items.add()
         item.text, item.start, item.duration = strip.text, strip.start, strip.duration
+        item.lock, item.seed, item.select, item.path = strip.lock, strip.seed, strip.selected, strip.path
     if active is not None:
         scene.flowmdm_strip_index = max(0, min(active, len(strips) - 1))

@@ -6,6 +6,7 @@ model, 20 fps HumanML3D), so everything that crosses that border goes through th
 """
 from __future__ import annotations
 
+import difflib
 from dataclasses import dataclass, replace
 
 
@@ -14,6 +15,10 @@ class Strip:
     text: str
     start: int  # first scene frame
     duration: int  # scene frames
+    lock: bool = False  # keep this strip's motion: edits never regenerate it
+    seed: int = 0  # this strip's seed when it is regenerated; 0: the scene's seed + its position
+    selected: bool = False  # marked for Regenerate Selected
+    path: object = None  # a curve Object to follow (main thread only; requests carry sampled points)
 
     @property
     def end(self) -> int:
@@ -167,3 +172,34 @@ def new_strip_after(strips: list[Strip], text: str, duration: int, default_start
     """A fresh strip starting where the last one ends."""
     start = max((s.end for s in strips), default=default_start)
     return Strip(text=text, start=start, duration=duration)
+
+
+def strip_keys(strips: list[Strip], scene_fps: float, model_fps: float) -> list[tuple]:
+    """What decides whether a strip keeps its motion, per strip in time order: (text, model frames,
+    path curve name) — the model frames of its span, as `model_segments` measures them."""
+    segments, _ = model_segments(strips, scene_fps, model_fps)
+    ordered = [strips[i] for i in in_time_order(strips)]
+    return [(text, frames, getattr(s.path, "name", "")) for (text, frames), s in zip(segments, ordered)]
+
+
+def changed_flags(current: list, recorded: list) -> list[bool]:
+    """Per current strip: True where it differs from what the take was made from.
+
+    Strips are compared at the same position; when strips were added or removed (the counts
+    differ), in order by sequence alignment, as model_core.plan_edit matches them.
+    """
+    if len(current) == len(recorded):
+        return [a != b for a, b in zip(current, recorded)]
+    flags = [True] * len(current)
+    matcher = difflib.SequenceMatcher(a=recorded, b=current, autojunk=False)
+    for block in matcher.get_matching_blocks():
+        for k in range(block.size):
+            flags[block.b + k] = False
+    return flags
+
+
+def effective_seeds(strips: list[Strip], scene_seed: int) -> list[int]:
+    """One seed per strip in time order: its own, or (0) the scene's seed plus its position, so a
+    regenerated strip gets new noise when the scene seed changes and the same noise when pinned."""
+    ordered = [strips[i] for i in in_time_order(strips)]
+    return [s.seed if s.seed > 0 else scene_seed + i for i, s in enumerate(ordered)]

@@ -1,9 +1,9 @@
 """Thin bpy operators over the logic in flowmdm_blender."""
 import bpy
 
-from . import generate, preferences, strips, takes, timeline_io
+from . import editing, generate, preferences, strips, takes, timeline_io
 
-CLASSES = (*strips.CLASSES, *timeline_io.CLASSES, *generate.CLASSES, *takes.CLASSES,
+CLASSES = (*strips.CLASSES, *timeline_io.CLASSES, *generate.CLASSES, *editing.CLASSES, *takes.CLASSES,
            *preferences.CLASSES)
 
 

@@ -7,7 +7,7 @@ scripts, batch) runs the same steps synchronously.
 """
 import bpy
 from bpy.app.handlers import persistent
-from bpy.props import BoolProperty
+from bpy.props import BoolProperty, EnumProperty
 
 from ..flowmdm_blender import jobs, preferences
 
@@ -44,33 +44,61 @@ def _redraw(context) -> None:
                 area.tag_redraw()
 
 
-class FLOWMDM_OT_generate(bpy.types.Operator):
-    """Compose motion for the strips with FlowMDM and key it as a new take (ESC cancels)"""
-    bl_idname = "flowmdm.generate"
-    bl_label = "Generate Motion"
+class GenerationOperator(bpy.types.Operator):
+    """The worker, modal timer, progress, Esc cancel and take writing shared by Generate and the edit
+    operators (operators/editing.py); each says what it runs in make_request(). Not registered itself:
+    Blender cannot subclass a registered operator."""
     bl_options = {'REGISTER', 'UNDO'}
 
     interactive: BoolProperty(
         name="Interactive", options={'HIDDEN', 'SKIP_SAVE'}, default=False,
         description="Use the worker thread and modal timer even in background mode (scripted drivers, tests)")
+    mode: EnumProperty(
+        name="Regenerate", options={'SKIP_SAVE'}, default='ALL',
+        description="What to generate when strips changed since the active take (unset: changed strips only "
+                    "when some, not all, changed)",
+        items=(('CHANGED', "Changed strips only", "Keep every unchanged strip of the active take; regenerate the "
+                                                  "changed ones (locked strips never)"),
+               ('ALL', "Everything", "Generate every strip anew (locked strips keep their motion)")))
 
     @classmethod
     def poll(cls, context):
         return context.scene is not None and not RUNNERS
 
+    def make_request(self, context):
+        """Generate's request: everything, or the strips changed since the active take (`mode`)."""
+        from ..flowmdm_blender import edit_requests
+        if not self.properties.is_property_set("mode"):
+            self.mode = edit_requests.default_mode(context.scene)
+        return edit_requests.generate_request(context.scene, _settings(context), self.mode)
+
     def execute(self, context):
         if self.interactive:
-            return self.invoke(context, None)
+            return self._start(context)
         from ..flowmdm_blender import generate
         _job_state(context).error = ""
-        return self._finish(context, lambda: generate.generate_blocking(context.scene, _settings(context)))
+        return self._finish(context, lambda: generate.generate_blocking(
+            context.scene, _settings(context), request=self.make_request(context)))
 
     def invoke(self, context, event):
+        from ..flowmdm_blender import edit_requests
+        if not self.properties.is_property_set("mode") \
+                and edit_requests.default_mode(context.scene) == 'CHANGED':
+            self.mode, self.interactive = 'CHANGED', True  # the dialog's OK runs execute(): keep it in the background
+            return context.window_manager.invoke_props_dialog(self)
+        return self._start(context)
+
+    def draw(self, context):
+        self.layout.label(text="Some strips changed since the active take.")
+        self.layout.prop(self, "mode", expand=True)
+
+    def _start(self, context):
+        """Snapshot the scene, start the worker and the modal timer."""
         from ..flowmdm_blender import generate
         job = _job_state(context)
         job.error = ""
         try:
-            self._request = generate.snapshot_request(context.scene, _settings(context))
+            self._request = self.make_request(context)
             cancelled = generate.cancelled_error()
         except Exception as error:
             _report_error(self, context, error)
@@ -151,6 +179,12 @@ class FLOWMDM_OT_generate(bpy.types.Operator):
         self._runner.cancel()
         self._stop(context)
         _reset_job(_job_state(context), "Cancelled")
+
+
+class FLOWMDM_OT_generate(GenerationOperator):
+    """Compose motion for the strips with FlowMDM and key it as a new take (ESC cancels)"""
+    bl_idname = "flowmdm.generate"
+    bl_label = "Generate Motion"
 
 
 class FLOWMDM_OT_cancel(bpy.types.Operator):

@@ -34,6 +34,10 @@ def draw_strips(layout, context):
         row.prop(item, "start")
         row.prop(item, "duration")
         box.label(text=f"Frames {item.start}–{item.start + item.duration - 1} · {_seconds(item.duration, scene)}")
+        row = box.row(align=True)
+        row.prop(item, "seed")
+        row.prop(item, "lock", icon='LOCKED' if item.lock else 'UNLOCKED')
+        box.prop(item, "path")
 
     note = fps_note(context)
     if note:
@@ -62,6 +66,7 @@ def draw_generate(layout, context):
         layout.operator("flowmdm.cancel", icon='CANCEL')
     else:
         layout.operator("flowmdm.generate", icon='PLAY')
+        draw_edit(layout)
         if job.status:
             layout.label(text=job.status, icon='INFO')
     if job.error:
@@ -69,6 +74,16 @@ def draw_generate(layout, context):
         box.alert = True
         for i, line in enumerate(_wrap(job.error, 60)):
             box.label(text=line, icon='ERROR' if i == 0 else 'BLANK1')
+
+
+def draw_edit(layout):
+    """The edit operators (greyed out until there is a take to edit)."""
+    column = layout.column(align=True)
+    column.operator("flowmdm.regenerate_selected", icon='FILE_REFRESH')
+    row = column.row(align=True)
+    row.operator("flowmdm.extend", icon='FORWARD')
+    row.operator("flowmdm.continue_from_pose", icon='POSE_HLT')
+    layout.prop(bpy.context.scene.flowmdm, "path_heading")
 
 
 def _wrap(text: str, width: int) -> list[str]:

@@ -1,0 +1,201 @@
+"""Edit requests read from the scene (main thread): Generate's "changed strips only", Regenerate
+Selected, Extend and Continue from Current Pose, each against the armature's active take.
+
+Strip indices given to the engine are positions in time order (what model_segments composes);
+messages name strips by their number in the list the animator sees.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+from . import take_source
+from .properties import read_strips, scene_fps
+from .strips import Strip, changed_flags, effective_seeds, in_time_order, strip_keys, to_scene_frames
+
+CHANGED, ALL = 'CHANGED', 'ALL'
+
+
+def source_take(scene):
+    """The active take of the scene's FlowMDM armature when it can be edited, else None."""
+    from .armature import find_armature
+    from .takes import active_take
+    ob = find_armature(scene)
+    action = active_take(ob) if ob is not None else None
+    return action if take_source.has_source(action) else None
+
+
+def _model_fps(action) -> float:
+    return float(json.loads(action[take_source.META])["fps"])
+
+
+def changed_in_time_order(scene, action, strips: list[Strip] | None = None) -> list[bool]:
+    """Per strip in time order: True where it differs from what `action` was made from."""
+    strips = read_strips(scene) if strips is None else strips
+    keys = strip_keys(strips, scene_fps(scene), _model_fps(action))
+    return changed_flags(keys, take_source.recorded_keys(action))
+
+
+def list_states(scene) -> list[bool] | None:
+    """Per strip in list order: changed since the active take (None: no take to compare with, or
+    strips that cannot be composed as they are). Cheap enough for every redraw: no torch."""
+    action = source_take(scene)
+    if action is None:
+        return None
+    strips = read_strips(scene)
+    try:
+        flags = changed_in_time_order(scene, action, strips)
+    except ValueError:  # overlapping strips: validation says so
+        return None
+    states = [False] * len(strips)
+    for position, index in enumerate(in_time_order(strips)):
+        states[index] = flags[position]
+    return states
+
+
+def default_mode(scene) -> str:
+    """"Changed strips only" when a source take exists and some, not all, strips changed."""
+    states = list_states(scene)
+    return CHANGED if states is not None and any(states) and not all(states) else ALL
+
+
+def sampled_paths(scene, strips: list[Strip]) -> list | None:
+    """Model-frame path points per strip in time order (None where a strip has no path; None when none has)."""
+    from .armature import find_armature
+    from .curve_paths import path_points
+    ordered = [strips[i] for i in in_time_order(strips)]
+    if not any(s.path is not None for s in ordered):
+        return None
+    import bpy
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    armature = find_armature(scene)
+    return [path_points(s.path, depsgraph, armature) if s.path is not None else None for s in ordered]
+
+
+def _label(strips: list[Strip], position: int) -> str:
+    """'Strip 3 ('jump')' for the strip at `position` in time order, numbered as in the list."""
+    index = in_time_order(strips)[position]
+    return f"Strip {index + 1} ('{strips[index].text.strip()}')"
+
+
+def _regenerate(scene, settings, action, strips, forced: list[int]):
+    from .generate import snapshot_request
+    request = snapshot_request(scene, settings)
+    ordered = [strips[i] for i in in_time_order(strips)]
+    return replace(request, kind="regenerate", previous=take_source.motion_from_action(action),
+                   regenerate=tuple(sorted(forced)), locked=tuple(i for i, s in enumerate(ordered) if s.lock),
+                   seeds=effective_seeds(strips, request.seed))
+
+
+def _need_take(scene):
+    action = source_take(scene)
+    if action is None:
+        raise ValueError("No take to edit: generate one first (the active take of the FlowMDM armature is the "
+                         "source of an edit).")
+    return action
+
+
+def generate_request(scene, settings, mode: str):
+    """Generate: everything ('ALL': locked strips keep their motion when there is a take), or only
+    the strips that changed since the active take ('CHANGED')."""
+    from .generate import snapshot_request
+    strips = read_strips(scene)
+    action = source_take(scene)
+    if mode == ALL:
+        locked = [i for i, s in enumerate(strips[i] for i in in_time_order(strips)) if s.lock]
+        if action is None or not locked:
+            return snapshot_request(scene, settings)
+        return _regenerate(scene, settings, action, strips,
+                           [i for i in range(len(strips)) if i not in locked])
+    if mode != CHANGED:
+        raise ValueError(f"mode must be 'CHANGED' or 'ALL', got {mode!r}")
+    action = _need_take(scene)
+    snapshot_request(scene, settings)  # the strips must be valid before they are compared
+    flags = changed_in_time_order(scene, action, strips)
+    ordered = [strips[i] for i in in_time_order(strips)]
+    for position, changed in enumerate(flags):
+        if changed and ordered[position].lock:
+            raise ValueError(f"{_label(strips, position)} is locked but changed since the take: unlock it, or undo "
+                             f"the change.")
+    changed = [i for i, flag in enumerate(flags) if flag]
+    if not changed:
+        raise ValueError("No strip changed since the active take: edit a strip, use Regenerate Selected, or "
+                         "Generate ▸ Everything.")
+    return _regenerate(scene, settings, action, strips, changed)
+
+
+def regenerate_selected_request(scene, settings):
+    """The strips marked selected (or else the active strip) regenerated; every other strip kept."""
+    action = _need_take(scene)
+    strips = read_strips(scene)
+    chosen = [i for i, s in enumerate(strips) if s.selected]
+    if not chosen:
+        if not 0 <= scene.flowmdm_strip_index < len(strips):
+            raise ValueError("No strip to regenerate: select strips (their check box) or make one active.")
+        chosen = [scene.flowmdm_strip_index]
+    locked = [i for i in chosen if strips[i].lock]
+    if locked:
+        raise ValueError(f"Strip {locked[0] + 1} ('{strips[locked[0]].text.strip()}') is locked: unlock it to "
+                         f"regenerate it.")
+    position = {index: p for p, index in enumerate(in_time_order(strips))}
+    return _regenerate(scene, settings, action, strips, [position[i] for i in chosen])
+
+
+def extend_request(scene, settings):
+    """Only the strips after the take's last one are generated; the take is kept exactly."""
+    action = _need_take(scene)
+    strips = read_strips(scene)
+    recorded = take_source.recorded_keys(action)
+    flags = changed_in_time_order(scene, action, strips)
+    count = len(recorded)
+    if len(flags) <= count:
+        raise ValueError("No new strips after the take's last strip: add strips after it (+), then Extend.")
+    changed = [p for p, flag in enumerate(flags[:count]) if flag]
+    if changed:
+        raise ValueError(f"{_label(strips, changed[0])} changed since the take: Extend only adds strips after the "
+                         f"last one; use Generate ▸ Changed strips only.")
+    return _continue(scene, settings, action, strips, None)
+
+
+def continue_request(scene, settings, frame: int):
+    """The active take up to scene frame `frame` is kept exactly; the strips after it are generated."""
+    action = _need_take(scene)
+    return _continue(scene, settings, action, read_strips(scene), frame)
+
+
+def _continue(scene, settings, action, strips: list[Strip], frame: int | None):
+    """A continue request: keep `action`'s motion up to `frame` (None: all of it), then the strips
+    that start after it, moved up (keeping their durations) to start right after the kept part."""
+    from .generate import snapshot_request
+    previous = take_source.motion_from_action(action)
+    recorded, take_start, _ = take_source.recorded(action)
+    fps, model_fps = scene_fps(scene), float(previous.fps)
+    total = sum(previous.lengths)
+    if frame is None:
+        at = total - 1
+    else:
+        if frame < take_start:
+            raise ValueError(f"Frame {frame} is before the take starts (frame {take_start}): move the current "
+                             f"frame into the take.")
+        at = min(total - 1, round((frame - take_start) * model_fps / fps))
+    new_start = take_start + to_scene_frames(at + 1, fps, model_fps)
+    order = in_time_order(strips)
+    later = order[len(recorded):] if frame is None else [i for i in order if strips[i].start >= new_start]
+    if not later:
+        raise ValueError(f"No strips start after frame {new_start - 1}: add the strips to continue with after it.")
+    shift = new_start - strips[later[0]].start
+    rewrite = list(strips)
+    for i in later:
+        rewrite[i] = replace(strips[i], start=strips[i].start + shift)
+    for i, s in enumerate(strips):  # the strip under the cut now ends there
+        if i not in later and s.start < new_start < s.end:
+            rewrite[i] = replace(s, duration=new_start - s.start)
+    starts = [0]
+    for n in previous.lengths:
+        starts.append(starts[-1] + n)
+    kept = [replace(s) for s, first in zip(recorded, starts) if first <= at]
+    kept[-1] = replace(kept[-1], duration=new_start - kept[-1].start)
+    new = [rewrite[i] for i in later]
+    request = snapshot_request(scene, settings)
+    return replace(request, kind="continue", strips=new, previous=previous, at_frame=at, frame_start=take_start,
+                   kept_strips=kept, paths=sampled_paths(scene, new), rewrite=rewrite)

@@ -1,0 +1,79 @@
+"""What a take keeps so that it can be the source of a later edit, saved with the .blend.
+
+An edit (regenerate strips, extend, continue) needs the previous result's normalised features, not
+its decoded pose, so each take's action holds the Motion's features [T, J] as a float32 ID-property
+array (3000 × 135 floats is 1.6 MB in the file and reads back in well under a millisecond), its
+lengths, texts, fps, dataset, model fingerprint and paths, and the strips it was made from (scene
+frames), against which the strip list shows what changed.
+"""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from .strips import Strip
+
+FEATURES = "flowmdm_edit_features"   # float32 [T * J]
+SHAPE = "flowmdm_edit_shape"         # [T, J]
+META = "flowmdm_edit_meta"           # JSON: lengths, texts, fps, dataset, model_id, paths
+STRIPS = "flowmdm_edit_strips"       # JSON: the strips (scene frames) and where the motion starts
+
+
+def store(action, motion, strips: list[Strip], frame_start: int, scene_fps: float) -> None:
+    """Keep `motion`'s features and the `strips` it was made from (time order) on the take's action."""
+    features = np.ascontiguousarray(motion.features, dtype=np.float32)
+    action[FEATURES] = features.ravel()
+    action[SHAPE] = list(features.shape)
+    action[META] = json.dumps(dict(lengths=[int(n) for n in motion.lengths], texts=list(motion.texts),
+                                   fps=float(motion.fps), dataset=str(motion.dataset),
+                                   model_id=str(motion.model_id), paths=list(motion.paths)))
+    action[STRIPS] = json.dumps(dict(
+        frame_start=int(frame_start), scene_fps=float(scene_fps),
+        strips=[dict(text=s.text, start=s.start, duration=s.duration, seed=s.seed,
+                     path=_path_name(s.path)) for s in strips]))
+
+
+def _path_name(path) -> str:
+    """A strip's path as recorded: the curve's name (recorded strips already hold the name)."""
+    return path if isinstance(path, str) else getattr(path, "name", "")
+
+
+def has_source(action) -> bool:
+    return action is not None and FEATURES in action and META in action and STRIPS in action
+
+
+def motion_from_action(action):
+    """The take's result as a model_core Motion for editing: features, lengths, texts, fps, dataset,
+    model_id and paths (no decoded joints: an edit needs the features only)."""
+    from .engine import model_core
+
+    if not has_source(action):
+        raise ValueError(f"Take '{action.name}' holds no motion features to edit (it was made before takes kept "
+                         f"them, or by hand): generate it again with Generate ▸ Everything.")
+    shape = [int(n) for n in action[SHAPE]]
+    features = np.frombuffer(memoryview(action[FEATURES]), dtype=np.float32) \
+        if action[FEATURES].typecode == 'f' else np.asarray(action[FEATURES], dtype=np.float32)
+    meta = json.loads(action[META])
+    lengths = meta["lengths"]
+    return model_core.Motion(
+        features=features.reshape(shape).copy(), joints=np.zeros((0, 22, 3), np.float32), rotations=None,
+        translation=None, fps=meta["fps"], lengths=lengths, texts=meta["texts"],
+        boundaries=np.cumsum(lengths)[:-1].tolist(), dataset=meta["dataset"], model_id=meta["model_id"],
+        paths=meta["paths"])
+
+
+def recorded(action) -> tuple[list[Strip], int, float]:
+    """The strips the take was made from (time order; `path` holds the curve's name), the scene frame
+    its motion starts on, and the scene fps then."""
+    data = json.loads(action[STRIPS])
+    strips = [Strip(text=s["text"], start=s["start"], duration=s["duration"], seed=s["seed"], path=s["path"] or None)
+              for s in data["strips"]]
+    return strips, int(data["frame_start"]), float(data["scene_fps"])
+
+
+def recorded_keys(action) -> list[tuple]:
+    """`strips.strip_keys` of the strips the take was made from, from its own lengths (model frames)."""
+    strips, _, _ = recorded(action)
+    meta = json.loads(action[META])
+    return [(text, int(n), s.path or "") for text, n, s in zip(meta["texts"], meta["lengths"], strips)]

@@ -1,0 +1,45 @@
+"""Edit operators: the Generate operator's worker, progress, Esc cancel, takes and undo, with
+another request (flowmdm_blender/edit_requests.py builds them from the scene)."""
+import bpy
+
+from ..flowmdm_blender import edit_requests
+from .generate import RUNNERS, GenerationOperator, _settings
+
+
+class _EditOperator(GenerationOperator):
+    @classmethod
+    def poll(cls, context):
+        return context.scene is not None and not RUNNERS and edit_requests.source_take(context.scene) is not None
+
+    def invoke(self, context, event):
+        return self._start(context)
+
+
+class FLOWMDM_OT_regenerate_selected(_EditOperator):
+    """Regenerate the selected strips (or the active one) as a new take; every other strip keeps its motion"""
+    bl_idname = "flowmdm.regenerate_selected"
+    bl_label = "Regenerate Selected"
+
+    def make_request(self, context):
+        return edit_requests.regenerate_selected_request(context.scene, _settings(context))
+
+
+class FLOWMDM_OT_extend(_EditOperator):
+    """Generate only the strips after the active take's last strip; the take's motion is kept exactly"""
+    bl_idname = "flowmdm.extend"
+    bl_label = "Extend"
+
+    def make_request(self, context):
+        return edit_requests.extend_request(context.scene, _settings(context))
+
+
+class FLOWMDM_OT_continue_from_pose(_EditOperator):
+    """Keep the active take up to the current frame and generate the strips after it from that pose"""
+    bl_idname = "flowmdm.continue_from_pose"
+    bl_label = "Continue from Current Pose"
+
+    def make_request(self, context):
+        return edit_requests.continue_request(context.scene, _settings(context), context.scene.frame_current)
+
+
+CLASSES = (FLOWMDM_OT_regenerate_selected, FLOWMDM_OT_extend, FLOWMDM_OT_continue_from_pose)

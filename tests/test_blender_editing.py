@@ -1,0 +1,277 @@
+"""Timeline editing in Blender: lock, seeds, changed strips, Regenerate Selected, Extend, Continue,
+paths from curves, takes as edit sources after save and reopen, cancel, and the batch's --from."""
+import importlib
+import math
+
+import bpy
+import numpy as np
+import pytest
+import torch
+
+pytestmark = pytest.mark.blender
+
+torch.set_num_threads(1)
+EXT = "bl_ext.user_default.flowmdm"
+BLEND = 15  # 0.5 s at the tiny model's 30 fps
+
+
+class Event:
+    def __init__(self, type, value='NOTHING'):
+        self.type, self.value = type, value
+
+
+def module(name):
+    return importlib.import_module(f"{EXT}.{name}")
+
+
+@pytest.fixture
+def prefs(flowmdm_extension, tiny_checkpoint_path):
+    p = bpy.context.preferences.addons[EXT].preferences
+    saved = {name: getattr(p, name) for name in ("checkpoint_choice", "custom_checkpoint", "default_steps", "device")}
+    p.checkpoint_choice, p.custom_checkpoint, p.default_steps, p.device = 'CUSTOM', tiny_checkpoint_path, 2, 'CPU'
+    yield p
+    for name, value in saved.items():
+        setattr(p, name, value)
+
+
+def set_strips(scene, rows):
+    scene.flowmdm_strips.clear()
+    for text, start, duration in rows:
+        item = scene.flowmdm_strips.add()
+        item.text, item.start, item.duration = text, start, duration
+
+
+ROWS = [("walk forward", 1, 40), ("jump", 41, 40), ("wave the right hand", 81, 40)]
+
+
+def armature(scene):
+    return next(ob for ob in scene.objects if ob.type == 'ARMATURE')
+
+
+def keys(action, scene):
+    """{(data_path, index): values per frame} of the take's pose channels."""
+    out = {}
+    for fcurve in action_curves(action):
+        if not fcurve.data_path.startswith("pose.bones"):
+            continue  # the jerk channel is a measurement, not a pose
+        values = np.empty(len(fcurve.keyframe_points) * 2)
+        fcurve.keyframe_points.foreach_get("co", values)
+        out[(fcurve.data_path, fcurve.array_index)] = values.reshape(-1, 2)
+    return out
+
+
+def action_curves(action):
+    if hasattr(action, "fcurves") and not hasattr(action, "layers"):
+        return list(action.fcurves)
+    curves = []
+    for layer in action.layers:
+        for strip in layer.strips:
+            for bag in strip.channelbags:
+                curves.extend(bag.fcurves)
+    return curves
+
+
+def generated(scene, rows=ROWS):
+    scene.render.fps = 30
+    set_strips(scene, rows)
+    assert bpy.ops.flowmdm.generate() == {'FINISHED'}
+    return armature(scene).animation_data.action
+
+
+def test_regenerate_selected_keys_untouched_strips_exactly_as_the_active_take(flowmdm_scene, prefs):
+    scene = flowmdm_scene
+    first = generated(scene)
+    scene.flowmdm_strip_index = 1
+    assert bpy.ops.flowmdm.regenerate_selected() == {'FINISHED'}
+    second = armature(scene).animation_data.action
+    assert second != first
+    a, b = keys(first, scene), keys(second, scene)
+    assert a.keys() == b.keys()
+    frames = a[next(iter(a))][:, 0]
+    before = frames < 41 - BLEND
+    after = frames >= 81 + BLEND
+    inside = (frames >= 41) & (frames < 81)
+    rotation_moved = 0.0
+    for key in a:
+        if key[0].endswith("rotation_quaternion"):
+            np.testing.assert_allclose(b[key][before | after, 1], a[key][before | after, 1], atol=1e-5)
+            rotation_moved = max(rotation_moved, np.abs(b[key][inside, 1] - a[key][inside, 1]).max())
+        elif key[0].endswith("location"):
+            np.testing.assert_allclose(b[key][before, 1], a[key][before, 1], atol=1e-5)
+            shift = b[key][after, 1] - a[key][after, 1]  # later strips continue from the edit: a constant shift
+            np.testing.assert_allclose(shift, shift[0], atol=1e-4)
+    assert rotation_moved > 1e-2  # the selected strip was regenerated
+
+
+def test_changed_strips_are_marked_and_generate_redoes_only_them(flowmdm_scene, prefs):
+    edit = module("flowmdm_blender.edit_requests")
+    scene = flowmdm_scene
+    first = generated(scene)
+    assert edit.list_states(scene) == [False, False, False]
+    assert edit.default_mode(scene) == 'ALL'
+    scene.flowmdm_strips[2].text = "kick"
+    assert edit.list_states(scene) == [False, False, True]
+    assert edit.default_mode(scene) == 'CHANGED'
+    scene.flowmdm_strips[2].duration = 50  # the last strip: its span changes too, still only it
+    assert edit.list_states(scene) == [False, False, True]
+
+    scene.flowmdm_strips[2].lock = True
+    with pytest.raises(RuntimeError, match=r"Strip 3 \('kick'\) is locked but changed"):
+        bpy.ops.flowmdm.generate(mode='CHANGED')
+    scene.flowmdm_strips[2].lock = False
+    scene.flowmdm_strips[0].lock = True
+    assert bpy.ops.flowmdm.generate() == {'FINISHED'}  # mode unset: changed strips only
+    second = armature(scene).animation_data.action
+    a, b = keys(first, scene), keys(second, scene)
+    early = slice(0, 80 - BLEND)  # frames 1..65
+    for key in a:
+        np.testing.assert_allclose(b[key][early, 1], a[key][early, 1], atol=1e-5)
+        assert len(b[key]) == 130
+    assert edit.list_states(scene) == [False, False, False]  # the new take was made from these strips
+
+    scene.flowmdm_strip_index = 0
+    with pytest.raises(RuntimeError, match=r"Strip 1 \('walk forward'\) is locked: unlock it"):
+        bpy.ops.flowmdm.regenerate_selected()
+    with pytest.raises(RuntimeError, match="No strip changed since the active take"):
+        bpy.ops.flowmdm.generate(mode='CHANGED')
+
+
+def test_everything_keeps_locked_strips(flowmdm_scene, prefs):
+    scene = flowmdm_scene
+    first = generated(scene)
+    scene.flowmdm_strips[0].lock = True
+    assert bpy.ops.flowmdm.generate(mode='ALL') == {'FINISHED'}
+    a, b = keys(first, scene), keys(armature(scene).animation_data.action, scene)
+    frames = a[next(iter(a))][:, 0]
+    kept, redone = frames < 41 - BLEND, frames >= 41
+    assert all(np.allclose(b[k][kept, 1], a[k][kept, 1], atol=1e-5) for k in a)
+    assert any(np.abs(b[k][redone, 1] - a[k][redone, 1]).max() > 1e-2 for k in a)
+
+
+def test_a_take_is_an_edit_source_after_save_and_reopen(flowmdm_scene, prefs, tmp_path):
+    take_source = module("flowmdm_blender.take_source")
+    scene = flowmdm_scene
+    action = generated(scene)
+    features = take_source.motion_from_action(action).features.copy()
+    assert features.shape[0] == 120 and features.dtype == np.float32
+    path = tmp_path / "edit.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    scene = bpy.context.scene
+    action = armature(scene).animation_data.action
+    motion = take_source.motion_from_action(action)
+    np.testing.assert_array_equal(motion.features, features)
+    assert motion.texts == ["walk forward", "jump", "wave the right hand"] and motion.lengths == [40, 40, 40]
+    assert motion.model_id and motion.fps == 30
+    scene.flowmdm_strip_index = 2
+    assert bpy.ops.flowmdm.regenerate_selected() == {'FINISHED'}
+    a, b = keys(action, scene), keys(armature(scene).animation_data.action, scene)
+    frames = a[next(iter(a))][:, 0]
+    early = frames < 81 - BLEND
+    assert all(np.allclose(b[k][early, 1], a[k][early, 1], atol=1e-5) for k in a)
+
+
+def test_extend_generates_only_the_new_strips(flowmdm_scene, prefs):
+    scene = flowmdm_scene
+    first = generated(scene, ROWS[:2])
+    with pytest.raises(RuntimeError, match="No new strips after the take's last strip"):
+        bpy.ops.flowmdm.extend()
+    set_strips(scene, ROWS)
+    assert bpy.ops.flowmdm.extend() == {'FINISHED'}
+    a, b = keys(first, scene), keys(armature(scene).animation_data.action, scene)
+    for key in a:  # the whole previous take, exactly
+        np.testing.assert_allclose(b[key][:80, 1], a[key][:80, 1], atol=1e-5)
+        assert len(b[key]) == 120
+
+
+def test_continue_from_current_pose_keeps_the_take_up_to_the_frame(flowmdm_scene, prefs):
+    scene = flowmdm_scene
+    first = generated(scene, ROWS[:2])
+    set_strips(scene, ROWS[:2] + [("kick", 81, 30)])
+    scene.frame_current = 60  # inside strip 2
+    assert bpy.ops.flowmdm.continue_from_pose() == {'FINISHED'}
+    a, b = keys(first, scene), keys(armature(scene).animation_data.action, scene)
+    for key in a:
+        np.testing.assert_allclose(b[key][:60, 1], a[key][:60, 1], atol=1e-5)  # frames 1..60
+        assert b[key][-1, 0] == 90  # 60 kept frames + the 30-frame strip
+    rows = [(s.text, s.start, s.duration) for s in scene.flowmdm_strips]
+    assert rows == [("walk forward", 1, 40), ("jump", 41, 20), ("kick", 61, 30)]
+    assert module("flowmdm_blender.edit_requests").list_states(scene) == [False, False, False]
+    scene.frame_current = -5
+    with pytest.raises(RuntimeError, match="before the take starts"):
+        bpy.ops.flowmdm.continue_from_pose()
+
+
+def test_cancel_of_a_regenerate_leaves_the_scene_untouched(flowmdm_scene, prefs):
+    generate = module("operators.generate")
+    scene = flowmdm_scene
+    generated(scene)
+    prefs.default_steps = 1000
+    before = (sorted(bpy.data.actions.keys()), armature(scene).animation_data.action.name,
+              [(s.text, s.start, s.duration) for s in scene.flowmdm_strips])
+    scene.flowmdm_strip_index = 1
+    assert bpy.ops.flowmdm.regenerate_selected(interactive=True) == {'RUNNING_MODAL'}
+    op, runner = generate.MODAL[-1], generate.RUNNERS[-1]
+    while runner.messages.empty() and runner.running:
+        runner.join(0.01)
+    assert op.modal(bpy.context, Event('TIMER')) == {'RUNNING_MODAL'}
+    assert op.modal(bpy.context, Event('ESC', 'PRESS')) == {'RUNNING_MODAL'}
+    runner.join(120)
+    assert op.modal(bpy.context, Event('TIMER')) == {'CANCELLED'}
+    after = (sorted(bpy.data.actions.keys()), armature(scene).animation_data.action.name,
+             [(s.text, s.start, s.duration) for s in scene.flowmdm_strips])
+    assert after == before
+
+
+def add_curve(name, kind, points, location=(0.0, 0.0, 0.0)):
+    data = bpy.data.curves.new(name, 'CURVE')
+    data.dimensions = '3D'
+    spline = data.splines.new(kind)
+    if kind == 'BEZIER':
+        spline.bezier_points.add(len(points) - 1)
+        for point, (co, left, right) in zip(spline.bezier_points, points):
+            point.co, point.handle_left, point.handle_right = co, left, right
+        spline.resolution_u = 24
+    else:
+        spline.points.add(len(points) - 1)
+        for point, co in zip(spline.points, points):
+            point.co = (*co, 1.0)
+    ob = bpy.data.objects.new(name, data)
+    ob.location = location
+    bpy.context.scene.collection.objects.link(ob)
+    return ob
+
+
+def test_paths_are_sampled_from_curves_in_the_models_frame(flowmdm_scene, prefs):
+    curve_paths = module("flowmdm_blender.curve_paths")
+    scene = flowmdm_scene
+    r, k = 2.0, 0.5522847498 * 2.0
+    quarter = add_curve("quarter", 'BEZIER', [((r, 0, 0), (r, -k, 0), (r, k, 0)), ((0, r, 0), (k, r, 0), (-k, r, 0))],
+                        location=(5.0, -3.0, 1.0))
+    poly = add_curve("poly", 'POLY', [(0, 0, 0), (1, 0, 0), (1, 2, 0)])
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    points = np.array(curve_paths.path_points(quarter, depsgraph, None))
+    assert len(points) == 25 and np.allclose(points[0], 0) and np.allclose(points[-1], [-r, r], atol=1e-6)
+    centre = np.array([-r, 0.0])  # the circle's centre relative to its first point (r, 0)
+    np.testing.assert_allclose(np.linalg.norm(points - centre, axis=1), r, atol=1e-3 * r)
+    angles = np.arctan2(points[:, 1], points[:, 0] + r)
+    assert np.all(np.diff(angles) > 0) and math.isclose(angles[-1], math.pi / 2, abs_tol=1e-6)
+    assert curve_paths.path_points(poly, depsgraph, None) == [[0, 0], [1, 0], [1, 2]]
+
+    ob = armature(scene) if any(o.type == 'ARMATURE' for o in scene.objects) else None
+    if ob is None:
+        generated(scene, ROWS[:1])
+        ob = armature(scene)
+    ob.rotation_euler[2] += math.pi / 2  # the user turned the character 90° left: paths turn with it
+    bpy.context.view_layer.update()
+    turned = np.array(curve_paths.path_points(poly, bpy.context.evaluated_depsgraph_get(), ob))
+    np.testing.assert_allclose(turned, [[0, 0], [0, -1], [2, -1]], atol=1e-6)
+
+    scene.flowmdm_strips[0].path = poly
+    generate = module("flowmdm_blender.generate")
+    request = generate.snapshot_request(scene, generate.settings_from_preferences(prefs))
+    np.testing.assert_allclose(request.paths[0], turned, atol=1e-6)
+    assert bpy.ops.flowmdm.generate(mode='ALL') == {'FINISHED'}
+    with pytest.raises(ValueError, match="has 2 splines"):
+        poly.data.splines.new('POLY').points.add(1)
+        curve_paths.path_points(poly, bpy.context.evaluated_depsgraph_get(), None)
