@@ -61,7 +61,56 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--fps", type=float, help="scene frame rate (default: the model's)")
     parser.add_argument("--shard", help="i/n: process only the i-th of n slices of a folder (1 ≤ i ≤ n)")
     parser.add_argument("--overwrite", action="store_true", help="replace existing outputs")
+    add_edit_arguments(parser)
     return parser
+
+
+# --- editing (issue 8): the same --from / --regenerate as `python -m model_core compose` -------------
+def add_edit_arguments(parser: argparse.ArgumentParser) -> None:
+    edit = parser.add_argument_group(
+        "editing", "start from an earlier result: strips whose text and length are unchanged keep their motion")
+    edit.add_argument("--from", dest="source", type=Path, metavar="OLD.npz",
+                      help="keep every strip of OLD.npz (written by `python -m model_core compose`) that is unchanged "
+                           "at the same position; regenerate the changed, inserted and appended ones")
+    edit.add_argument("--regenerate", type=int, nargs="+", default=[], metavar="I",
+                      help="with --from: also regenerate these strips (0-based) even if unchanged")
+    parser.set_defaults(continue_from=None, at_frame=None)  # what model_core.cli's checks also read
+
+
+def check_edit_arguments(args) -> None:
+    """model_core.cli's checks and messages, before anything is generated (BatchError)."""
+    if args.source is None and not args.regenerate:
+        return
+    cli = submodule("cli")
+    timeline = args.timeline or DEMO_TIMELINE
+    if timeline.is_dir():
+        raise BatchError("--from edits one result: give a single TIMELINE.json, not a folder")
+    try:
+        cli._check_edit_arguments(args, len(submodule("timeline").load_timeline(timeline).segments))
+        if args.source is not None:
+            cli._load_previous(args.source)
+    except ValueError as error:
+        raise BatchError(str(error)) from None
+
+
+def edit_request(scene, settings, args):
+    """The regenerate request for --from (None without it); prints which strips are kept, as the CLI does."""
+    if args.source is None:
+        return None
+    from dataclasses import replace
+
+    from . import generate, properties
+    from .engine import model_core
+    from .strips import model_segments
+
+    cli = submodule("cli")
+    previous = cli._load_previous(args.source)
+    request = generate.snapshot_request(scene, settings)
+    segments, _ = model_segments(request.strips, properties.scene_fps(scene), previous.fps)
+    plan = model_core.plan_edit(previous, segments, args.regenerate, request.paths)
+    print(f"kept strips: {cli._indices(plan.kept)}; regenerated strips: {cli._indices(plan.regenerated)}")
+    return replace(request, kind="regenerate", previous=previous, regenerate=tuple(args.regenerate))
+# --- end editing ------------------------------------------------------------------------------------
 
 
 def parse_shard(text: str | None) -> tuple[int, int]:
@@ -114,6 +163,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         jobs, skipped = plan_jobs(args)
+        check_edit_arguments(args)
     except BatchError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
@@ -218,7 +268,7 @@ def run_job(job: Job, args, settings, model_fps: float) -> None:
     scene.flowmdm.seed = args.seed
     bar, on_progress = _progress_bar(job.timeline.stem)
     try:
-        info = generate.generate_blocking(scene, settings, on_progress)
+        info = generate.generate_blocking(scene, settings, on_progress, request=edit_request(scene, settings, args))
     finally:
         if bar is not None:
             bar.close()
