@@ -2,7 +2,7 @@
 
 An edit (regenerate strips, extend, continue) needs the previous result's normalised features, not
 its decoded pose, so each take's action holds the Motion's features [T, J] as a float32 ID-property
-array (3000 × 135 floats is 1.6 MB in the file and reads back in well under a millisecond), its
+array (3000 × 135 floats add about 1.5 MB to the file; set and read back in under 1 ms), its
 lengths, texts, fps, dataset, model fingerprint and paths, and the strips it was made from (scene
 frames), against which the strip list shows what changed.
 """

@@ -275,3 +275,37 @@ def test_paths_are_sampled_from_curves_in_the_models_frame(flowmdm_scene, prefs)
     with pytest.raises(ValueError, match="has 2 splines"):
         poly.data.splines.new('POLY').points.add(1)
         curve_paths.path_points(poly, bpy.context.evaluated_depsgraph_get(), None)
+
+
+class Layout:
+    """Records what a row draws; checks every property exists."""
+    def __init__(self, log):
+        self.log = log
+        self.ui_units_x = 0
+
+    def row(self, **kwargs):
+        return Layout(self.log)
+
+    def prop(self, data, name, **kwargs):
+        assert name in data.bl_rna.properties, name
+        self.log.append((name, kwargs.get("icon")))
+
+    def label(self, text="", icon='NONE'):
+        self.log.append(("label", icon))
+
+
+def test_the_strip_row_shows_select_lock_and_changed(flowmdm_scene, prefs):
+    strip_list = module("ui.strip_list")
+    scene = flowmdm_scene
+    generated(scene, ROWS[:2])
+    scene.flowmdm_strips[1].text = "kick"
+    scene.flowmdm_strips[1].lock = True
+    rows = []
+    drawer = type("Drawer", (), {})()
+    for index, item in enumerate(scene.flowmdm_strips):
+        log = []
+        strip_list.FLOWMDM_UL_strips.draw_item(drawer, bpy.context, Layout(log), scene, item, 0, scene,
+                                               "flowmdm_strip_index", index)
+        rows.append(log)
+    assert ("label", 'FILE_REFRESH') not in rows[0] and ("lock", 'UNLOCKED') in rows[0] and ("select", None) in rows[0]
+    assert ("label", 'FILE_REFRESH') in rows[1] and ("lock", 'LOCKED') in rows[1]
