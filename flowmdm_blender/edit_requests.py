@@ -83,7 +83,7 @@ def _regenerate(scene, settings, action, strips, forced: list[int]):
     request = snapshot_request(scene, settings)
     ordered = [strips[i] for i in in_time_order(strips)]
     return replace(request, kind="regenerate", previous=take_source.motion_from_action(action),
-                   regenerate=tuple(sorted(forced)), locked=tuple(i for i, s in enumerate(ordered) if s.lock),
+                   source_take=action.name, regenerate=tuple(sorted(forced)), locked=tuple(i for i, s in enumerate(ordered) if s.lock),
                    seeds=effective_seeds(strips, request.seed))
 
 
@@ -197,5 +197,6 @@ def _continue(scene, settings, action, strips: list[Strip], frame: int | None):
     kept[-1] = replace(kept[-1], duration=new_start - kept[-1].start)
     new = [rewrite[i] for i in later]
     request = snapshot_request(scene, settings)
-    return replace(request, kind="continue", strips=new, previous=previous, at_frame=at, frame_start=take_start,
+    return replace(request, kind="continue", strips=new, previous=previous, source_take=action.name, at_frame=at,
+                   frame_start=take_start,
                    kept_strips=kept, paths=sampled_paths(scene, new), rewrite=rewrite)

@@ -53,6 +53,7 @@ class GenerationRequest:
     path_heading: bool = False
     seeds: list | None = None  # regenerate: one seed per strip (time order)
     rewrite: list | None = None  # continue: the scene's strip list once the take is written
+    source_take: str = ""  # regenerate / continue: the action `previous` came from (its key signs are kept)
 
 
 def bundled_checkpoint() -> str:
@@ -167,6 +168,11 @@ def apply_result(scene, request: GenerationRequest, result: Result):
                         smpl_model_path=request.settings.smpl_model_path)
     take_source.store(bpy.data.actions[info.action_name], result.motion, result.strips, result.frame_start,
                       request.scene_fps)
+    source = bpy.data.actions.get(request.source_take) if request.source_take else None
+    if source is not None:
+        from .armature import find_armature
+        from .key_signs import match_kept_signs
+        match_kept_signs(find_armature(scene), bpy.data.actions[info.action_name], source)
     if request.rewrite is not None:
         write_strips(scene, request.rewrite, scene.flowmdm_strip_index)
     if scene.flowmdm.new_seed_each_take:

@@ -309,3 +309,18 @@ def test_the_strip_row_shows_select_lock_and_changed(flowmdm_scene, prefs):
         rows.append(log)
     assert ("label", 'FILE_REFRESH') not in rows[0] and ("lock", 'UNLOCKED') in rows[0] and ("select", None) in rows[0]
     assert ("label", 'FILE_REFRESH') in rows[1] and ("lock", 'LOCKED') in rows[1]
+
+
+def test_kept_frames_after_an_edit_get_the_source_takes_quaternion_signs(flowmdm_extension):
+    key_signs = module("flowmdm_blender.key_signs")
+    rng = np.random.default_rng(0)
+    old = rng.normal(size=(30, 4))
+    old /= np.linalg.norm(old, axis=1, keepdims=True)
+    new = old.copy()
+    new[10:20] = rng.normal(size=(10, 4))  # the regenerated strip
+    new[10:20] /= np.linalg.norm(new[10:20], axis=1, keepdims=True)
+    new[20:] *= -1  # kept, but continuity through the edit turned the sign
+    frames = np.arange(1.0, 31.0)
+    assert key_signs._align(frames, new, frames, old) == 1
+    np.testing.assert_array_equal(new[:10], old[:10])
+    np.testing.assert_array_equal(new[20:], old[20:])
