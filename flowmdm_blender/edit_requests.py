@@ -37,16 +37,13 @@ def changed_in_time_order(scene, action, strips: list[Strip] | None = None) -> l
 
 
 def list_states(scene) -> list[bool] | None:
-    """Per strip in list order: changed since the active take (None: no take to compare with, or
-    strips that cannot be composed as they are). Cheap enough for every redraw: no torch."""
+    """Per strip in list order: changed since the active take (None: no take to compare with).
+    Cheap enough for every redraw: no torch."""
     action = source_take(scene)
     if action is None:
         return None
     strips = read_strips(scene)
-    try:
-        flags = changed_in_time_order(scene, action, strips)
-    except ValueError:  # overlapping strips: validation says so
-        return None
+    flags = changed_in_time_order(scene, action, strips)
     states = [False] * len(strips)
     for position, index in enumerate(in_time_order(strips)):
         states[index] = flags[position]

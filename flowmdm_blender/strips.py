@@ -175,19 +175,26 @@ def new_strip_after(strips: list[Strip], text: str, duration: int, default_start
 
 
 def strip_keys(strips: list[Strip], scene_fps: float, model_fps: float) -> list[tuple]:
-    """What decides whether a strip keeps its motion, per strip in time order: (text, model frames,
-    path curve name) — the model frames of its span, as `model_segments` measures them."""
-    segments, _ = model_segments(strips, scene_fps, model_fps)
+    """What decides whether a strip keeps its motion, per strip in time order: (text, duration, path
+    curve name, model frames of its span as `model_segments` measures them — None while strips overlap)."""
     ordered = [strips[i] for i in in_time_order(strips)]
-    return [(text, frames, getattr(s.path, "name", "")) for (text, frames), s in zip(segments, ordered)]
+    try:
+        spans = [frames for _, frames in model_segments(strips, scene_fps, model_fps)[0]]
+    except ValueError:  # overlapping strips: the other fields still say what changed
+        spans = [None] * len(ordered)
+    return [(s.text.strip(), s.duration, s.path if isinstance(s.path, str) else getattr(s.path, "name", ""), span)
+            for s, span in zip(ordered, spans)]
 
 
 def changed_flags(current: list, recorded: list) -> list[bool]:
     """Per current strip: True where it differs from what the take was made from.
 
     Strips are compared at the same position; when strips were added or removed (the counts
-    differ), in order by sequence alignment, as model_core.plan_edit matches them.
+    differ), in order by sequence alignment, as model_core.plan_edit matches them. Spans are
+    compared only when the current strips have them (they do not overlap).
     """
+    if any(key[-1] is None for key in current):
+        current, recorded = [key[:-1] for key in current], [key[:-1] for key in recorded]
     if len(current) == len(recorded):
         return [a != b for a, b in zip(current, recorded)]
     flags = [True] * len(current)

@@ -73,7 +73,7 @@ def recorded(action) -> tuple[list[Strip], int, float]:
 
 
 def recorded_keys(action) -> list[tuple]:
-    """`strips.strip_keys` of the strips the take was made from, from its own lengths (model frames)."""
+    """`strips.strip_keys` of the strips the take was made from (spans: its own lengths, model frames)."""
     strips, _, _ = recorded(action)
-    meta = json.loads(action[META])
-    return [(text, int(n), s.path or "") for text, n, s in zip(meta["texts"], meta["lengths"], strips)]
+    lengths = json.loads(action[META])["lengths"]
+    return [(s.text.strip(), s.duration, s.path or "", int(n)) for s, n in zip(strips, lengths)]

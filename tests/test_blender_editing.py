@@ -109,6 +109,13 @@ def test_changed_strips_are_marked_and_generate_redoes_only_them(flowmdm_scene, 
     first = generated(scene)
     assert edit.list_states(scene) == [False, False, False]
     assert edit.default_mode(scene) == 'ALL'
+    scene.flowmdm_strips[1].duration = 50  # now overlaps strip 3: still only strip 2 is marked
+    assert edit.list_states(scene) == [False, True, False]
+    bpy.ops.flowmdm.strips_pack()  # strip 3 moves along, its own motion unchanged
+    assert [s.start for s in scene.flowmdm_strips] == [1, 41, 91] and edit.list_states(scene) == [False, True, False]
+    scene.flowmdm_strips[1].duration = 40
+    bpy.ops.flowmdm.strips_pack()
+    assert edit.list_states(scene) == [False, False, False]
     scene.flowmdm_strips[2].text = "kick"
     assert edit.list_states(scene) == [False, False, True]
     assert edit.default_mode(scene) == 'CHANGED'
