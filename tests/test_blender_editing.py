@@ -279,6 +279,11 @@ def test_paths_are_sampled_from_curves_in_the_models_frame(flowmdm_scene, prefs)
     request = generate.snapshot_request(scene, generate.settings_from_preferences(prefs))
     np.testing.assert_allclose(request.paths[0], turned, atol=1e-6)
     assert bpy.ops.flowmdm.generate(mode='ALL') == {'FINISHED'}
+    pelvis = []
+    for frame in (1, 40):  # the body follows the curve as drawn in the world, from where it starts
+        scene.frame_set(frame)
+        pelvis.append(np.array(ob.matrix_world @ ob.pose.bones["pelvis"].head))
+    np.testing.assert_allclose((pelvis[1] - pelvis[0])[:2], [1.0, 2.0], atol=0.1)
     with pytest.raises(ValueError, match="has 2 splines"):
         poly.data.splines.new('POLY').points.add(1)
         curve_paths.path_points(poly, bpy.context.evaluated_depsgraph_get(), None)
