@@ -336,3 +336,36 @@ def test_kept_frames_after_an_edit_get_the_source_takes_quaternion_signs(flowmdm
     assert key_signs._align(frames, new, frames, old) == 1
     np.testing.assert_array_equal(new[:10], old[:10])
     np.testing.assert_array_equal(new[20:], old[20:])
+
+
+def test_strip_seeds_and_selected_strips(flowmdm_scene, prefs):
+    scene = flowmdm_scene
+    scene.render.fps = 30
+    set_strips(scene, ROWS)
+    with pytest.raises(RuntimeError, match="No take to edit: generate one first"):
+        bpy.ops.flowmdm.generate(mode='CHANGED')
+    assert not bpy.ops.flowmdm.regenerate_selected.poll()
+    first = generated(scene)
+    scene.flowmdm_strip_index = 1
+    bpy.ops.flowmdm.regenerate_selected()
+    again = armature(scene).animation_data.action
+    bpy.ops.flowmdm.take_set(action_name=first.name)
+    bpy.ops.flowmdm.regenerate_selected()  # same strip, same seed: the same motion
+    same = armature(scene).animation_data.action
+    a, b = keys(again, scene), keys(same, scene)
+    assert all(np.array_equal(a[k], b[k]) for k in a)
+    bpy.ops.flowmdm.take_set(action_name=first.name)
+    scene.flowmdm_strips[1].seed = 7
+    bpy.ops.flowmdm.regenerate_selected()
+    c = keys(armature(scene).animation_data.action, scene)
+    assert any(np.abs(c[k][40:80, 1] - a[k][40:80, 1]).max() > 1e-3 for k in a)
+
+    bpy.ops.flowmdm.take_set(action_name=first.name)
+    scene.flowmdm_strips[0].select = scene.flowmdm_strips[2].select = True
+    scene.flowmdm_strip_index = 1  # the check boxes win over the active strip
+    bpy.ops.flowmdm.regenerate_selected()
+    d, o = keys(armature(scene).animation_data.action, scene), keys(first, scene)
+    middle = slice(40 + BLEND, 80 - BLEND)
+    assert all(np.allclose(d[k][middle, 1], o[k][middle, 1], atol=1e-5) for k in o if "rotation" in k[0])
+    assert any(np.abs(d[k][:40, 1] - o[k][:40, 1]).max() > 1e-3 for k in o)
+    assert any(np.abs(d[k][80:, 1] - o[k][80:, 1]).max() > 1e-3 for k in o)
