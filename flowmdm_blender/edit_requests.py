@@ -195,5 +195,4 @@ def _continue(scene, settings, action, strips: list[Strip], frame: int | None):
     new = [rewrite[i] for i in later]
     request = snapshot_request(scene, settings)
     return replace(request, kind="continue", strips=new, previous=previous, source_take=action.name, at_frame=at,
-                   frame_start=take_start,
-                   kept_strips=kept, paths=sampled_paths(scene, new), rewrite=rewrite)
+                   frame_start=take_start, kept_strips=kept, paths=sampled_paths(scene, new), rewrite=rewrite)

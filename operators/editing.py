@@ -1,6 +1,5 @@
 """Edit operators: the Generate operator's worker, progress, Esc cancel, takes and undo, with
 another request (flowmdm_blender/edit_requests.py builds them from the scene)."""
-import bpy
 
 from ..flowmdm_blender import edit_requests
 from .generate import RUNNERS, GenerationOperator, _settings
