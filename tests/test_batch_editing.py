@@ -60,3 +60,20 @@ def test_batch_from_keeps_unchanged_strips(tmp_path, capsys, old_npz, tiny_check
         assert np.abs(new.features[:40] - old.features[:40]).max() > 1e-3
     finally:
         bpy.ops.wm.read_homefile(use_empty=True)
+
+
+def test_batch_from_a_result_of_another_model_is_refused(tmp_path, capsys, old_npz, flowmdm_extension):
+    from model_core.text import LearnedTextConfig, LearnedTextEncoder
+    from model_factory import tiny_model, write_own_checkpoint
+    other = tiny_model(seed=1)
+    other.text_encoder = LearnedTextEncoder(LearnedTextConfig(dim=32, layers=1, heads=2, ff_size=64)).eval()
+    checkpoint = write_own_checkpoint(tmp_path / "other.pt", other)
+    installed = importlib.import_module("bl_ext.user_default.flowmdm.flowmdm_blender.batch")
+    out = tmp_path / "x.blend"
+    import bpy
+    try:
+        assert installed.main([str(write_timeline(tmp_path / "t.json")), "--out", str(out), "--checkpoint",
+                               str(checkpoint), "--steps", "2", "--from", str(old_npz[0])]) == 1
+    finally:
+        bpy.ops.wm.read_homefile(use_empty=True)
+    assert "was made by another model" in capsys.readouterr().err and not out.exists()
