@@ -10,9 +10,6 @@ class _EditOperator(GenerationOperator):
     def poll(cls, context):
         return context.scene is not None and not RUNNERS and edit_requests.source_take(context.scene) is not None
 
-    def invoke(self, context, event):
-        return self._start(context)
-
 
 class FLOWMDM_OT_regenerate_selected(_EditOperator):
     """Regenerate the selected strips (or the active one) as a new take; every other strip keeps its motion"""

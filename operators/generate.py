@@ -3,7 +3,9 @@
 invoke() snapshots the scene and starts the worker; modal() drains its queue on each 0.1 s TIMER
 event, shows progress, and applies the result on the main thread. ESC or the Cancel operator stops
 the worker between denoising steps and leaves the scene untouched. execute() (background mode,
-scripts, batch) runs the same steps synchronously.
+scripts, batch) runs the same steps synchronously. When some strips changed since the active take,
+invoke() first asks "Changed strips only" or "Everything" (`mode`). The edit operators
+(operators/editing.py) share all of this through GenerationOperator and differ in make_request().
 """
 import bpy
 from bpy.app.handlers import persistent
@@ -53,24 +55,14 @@ class GenerationOperator(bpy.types.Operator):
     interactive: BoolProperty(
         name="Interactive", options={'HIDDEN', 'SKIP_SAVE'}, default=False,
         description="Use the worker thread and modal timer even in background mode (scripted drivers, tests)")
-    mode: EnumProperty(
-        name="Regenerate", options={'SKIP_SAVE'}, default='ALL',
-        description="What to generate when strips changed since the active take (unset: changed strips only "
-                    "when some, not all, changed)",
-        items=(('CHANGED', "Changed strips only", "Keep every unchanged strip of the active take; regenerate the "
-                                                  "changed ones (locked strips never)"),
-               ('ALL', "Everything", "Generate every strip anew (locked strips keep their motion)")))
 
     @classmethod
     def poll(cls, context):
         return context.scene is not None and not RUNNERS
 
     def make_request(self, context):
-        """Generate's request: everything, or the strips changed since the active take (`mode`)."""
-        from ..flowmdm_blender import edit_requests
-        if not self.properties.is_property_set("mode"):
-            self.mode = edit_requests.default_mode(context.scene)
-        return edit_requests.generate_request(context.scene, _settings(context), self.mode)
+        """The request to run (plain values); each operator says what it runs."""
+        raise NotImplementedError
 
     def execute(self, context):
         if self.interactive:
@@ -81,16 +73,7 @@ class GenerationOperator(bpy.types.Operator):
             context.scene, _settings(context), request=self.make_request(context)))
 
     def invoke(self, context, event):
-        from ..flowmdm_blender import edit_requests
-        if not self.properties.is_property_set("mode") \
-                and edit_requests.default_mode(context.scene) == 'CHANGED':
-            self.mode, self.interactive = 'CHANGED', True  # the dialog's OK runs execute(): keep it in the background
-            return context.window_manager.invoke_props_dialog(self)
         return self._start(context)
-
-    def draw(self, context):
-        self.layout.label(text="Some strips changed since the active take.")
-        self.layout.prop(self, "mode", expand=True)
 
     def _start(self, context):
         """Snapshot the scene, start the worker and the modal timer."""
@@ -185,6 +168,33 @@ class FLOWMDM_OT_generate(GenerationOperator):
     """Compose motion for the strips with FlowMDM and key it as a new take (ESC cancels)"""
     bl_idname = "flowmdm.generate"
     bl_label = "Generate Motion"
+
+    mode: EnumProperty(
+        name="Regenerate", options={'SKIP_SAVE'}, default='ALL',
+        description="What to generate when strips changed since the active take (unset: changed strips only "
+                    "when some, not all, changed)",
+        items=(('CHANGED', "Changed strips only", "Keep every unchanged strip of the active take; regenerate the "
+                                                  "changed ones (locked strips never)"),
+               ('ALL', "Everything", "Generate every strip anew (locked strips keep their motion)")))
+
+    def make_request(self, context):
+        """Generate's request: everything, or the strips changed since the active take (`mode`)."""
+        from ..flowmdm_blender import edit_requests
+        if not self.properties.is_property_set("mode"):
+            self.mode = edit_requests.default_mode(context.scene)
+        return edit_requests.generate_request(context.scene, _settings(context), self.mode)
+
+    def invoke(self, context, event):
+        from ..flowmdm_blender import edit_requests
+        if not self.properties.is_property_set("mode") \
+                and edit_requests.default_mode(context.scene) == 'CHANGED':
+            self.mode, self.interactive = 'CHANGED', True  # the dialog's OK runs execute(): keep it in the background
+            return context.window_manager.invoke_props_dialog(self)
+        return self._start(context)
+
+    def draw(self, context):
+        self.layout.label(text="Some strips changed since the active take.")
+        self.layout.prop(self, "mode", expand=True)
 
 
 class FLOWMDM_OT_cancel(bpy.types.Operator):
