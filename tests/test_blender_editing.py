@@ -305,6 +305,8 @@ class Layout:
     def label(self, text="", icon='NONE'):
         self.log.append(("label", icon))
 
+    column = row
+
 
 def test_the_strip_row_shows_select_lock_and_changed(flowmdm_scene, prefs):
     strip_list = module("ui.strip_list")
@@ -369,3 +371,14 @@ def test_strip_seeds_and_selected_strips(flowmdm_scene, prefs):
     assert all(np.allclose(d[k][middle, 1], o[k][middle, 1], atol=1e-5) for k in o if "rotation" in k[0])
     assert any(np.abs(d[k][:40, 1] - o[k][:40, 1]).max() > 1e-3 for k in o)
     assert any(np.abs(d[k][80:, 1] - o[k][80:, 1]).max() > 1e-3 for k in o)
+
+
+def test_generate_asks_changed_or_everything(flowmdm_extension):
+    rna = bpy.ops.flowmdm.generate.get_rna_type()
+    assert [item.identifier for item in rna.properties["mode"].enum_items] == ['CHANGED', 'ALL']
+    log = []
+    drawer = type("Dialog", (), {"layout": Layout(log), "bl_rna": rna})()
+    module("operators.generate").FLOWMDM_OT_generate.draw(drawer, bpy.context)
+    assert ("mode", None) in log
+    for name in ("regenerate_selected", "extend", "continue_from_pose"):
+        assert "mode" not in getattr(bpy.ops.flowmdm, name).get_rna_type().properties
