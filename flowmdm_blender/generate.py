@@ -10,11 +10,12 @@ last two from the scene.
 """
 from __future__ import annotations
 
+import json
 import os
 from dataclasses import dataclass, field
 from typing import Callable
 
-from . import jobs, model_cache
+from . import jobs, model_cache, provenance
 from .engine import submodule
 from .strips import Strip, TrainedRange, has_errors, in_time_order, model_segments, validate
 
@@ -33,6 +34,8 @@ class Settings:
     bpe_fraction: float | None = None
     dataset_hint: str = "procedural"
     smpl_model_path: str | None = None  # the user's SMPL/SMPL-H file: exact rest joints and a body mesh
+    sampler: str = "ddpm"
+    precision: str = "auto"
 
 
 @dataclass
@@ -54,6 +57,7 @@ class GenerationRequest:
     seeds: list | None = None  # regenerate: one seed per strip (time order)
     rewrite: list | None = None  # continue: the scene's strip list once the take is written
     source_take: str = ""  # regenerate / continue: the action `previous` came from (its key signs are kept)
+    reproduces: str = ""  # the take this request re-runs (Reproduce Take), else ""
 
 
 def bundled_checkpoint() -> str:
@@ -117,6 +121,34 @@ def snapshot_request(scene, settings: Settings) -> GenerationRequest:
                              path_heading=scene.flowmdm.path_heading)
 
 
+def request_from_take(action, scene) -> GenerationRequest:
+    """A request that re-runs a take with the settings it recorded; ValueError when it cannot."""
+    from . import provenance
+    record = provenance.read(action)
+    if record is None:
+        raise ValueError(f"Take '{action.name}' has no record of its settings (made before records were kept).")
+    path = record["checkpoint"]
+    if not os.path.isfile(path):
+        raise ValueError(f"Take '{action.name}' was made with {path}, which is not there any more.")
+    if provenance.checkpoint_sha256(path) != record["checkpoint_sha256"]:
+        raise ValueError(f"{path} has changed since take '{action.name}' was made: its motion cannot be reproduced.")
+    if record.get("edit_kind"):
+        raise ValueError(f"Take '{action.name}' is an edit ({record['edit_kind']}) of take "
+                         f"'{record['edit_source_take']}': Reproduce Take re-runs whole generations only; run the "
+                         f"edit again on that take instead.")
+    texts = json.loads(record["strip_texts"])
+    strips = [Strip(text, start, length) for text, start, length in
+              zip(texts, record["strip_starts"], record["strip_lengths"])]
+    settings = Settings(checkpoint=path, clip_path=record["clip_path"] or None, device=record["device"],
+                        steps=record["steps"], guidance=record["guidance"], bpe_fraction=record["bpe_fraction"],
+                        smpl_model_path=record["smpl_model_path"] or None, sampler=record["sampler"],
+                        precision=record["precision"])
+    return GenerationRequest(strips=strips, scene_fps=record["scene_fps"], seed=record["seed"], settings=settings,
+                             scene_name=scene.name, reproduces=action.name,
+                             paths=json.loads(record.get("paths", "null")),
+                             path_heading=bool(record.get("path_heading", False)))
+
+
 @dataclass
 class Result:
     motion: object  # model_core.composition.Motion
@@ -124,20 +156,43 @@ class Result:
     strips: list = field(default_factory=list)  # what the take is made from, time order (take_source)
     kept: list | None = None  # regenerate: strips kept / regenerated (time order)
     regenerated: list | None = None
+    provenance: dict | None = None  # provenance.describe(...) of this run
 
 
 def run_request(request: GenerationRequest, progress: Callable[[int, int], None] | None = None, cancel=None) -> Result:
     """Load (or reuse) the model and compose, regenerate or continue. Off the main thread: no bpy here."""
-    from .engine import model_core
-
     settings = request.settings
     device = model_cache.resolve_device(settings.device)
     model = model_cache.get_model(settings.checkpoint, settings.clip_path, device)
     segments, frame_start = model_segments(request.strips, request.scene_fps, model.config.fps)
+    config = model.config
+    guidance = config.guidance if settings.guidance is None else settings.guidance
+    if config.cond_mask_prob == 0:
+        guidance = 1.0  # trained without text dropout: compose fixes it at 1, the record says so
+    bpe_fraction = config.bpe_fraction if settings.bpe_fraction is None else settings.bpe_fraction
+    precision = submodule("precision").resolve_precision(settings.precision, device).name
     ordered = [request.strips[i] for i in in_time_order(request.strips)]
-    options = dict(steps=settings.steps, guidance=settings.guidance, bpe_fraction=settings.bpe_fraction,
-                   seed=request.seed, device=device, progress=progress, cancel=cancel, paths=request.paths,
-                   path_heading=request.path_heading)
+    options = dict(steps=settings.steps, guidance=guidance, bpe_fraction=bpe_fraction, seed=request.seed,
+                   device=device, precision=precision, sampler=settings.sampler, progress=progress, cancel=cancel,
+                   paths=request.paths, path_heading=request.path_heading)
+    composition = submodule("composition")
+    try:
+        result = _run_kind(model, request, segments, frame_start, ordered, options)
+    except composition.Cancelled:
+        raise Cancelled("generation cancelled") from None
+    made_of = request.strips if request.kind != "continue" else result.strips
+    result.provenance = provenance.describe(
+        settings, made_of, request.scene_fps, request.seed, guidance=guidance, bpe_fraction=bpe_fraction,
+        precision=precision, device=str(device), paths=request.paths, path_heading=request.path_heading,
+        edit=_edit_record(request, result))
+    return result
+
+
+def _run_kind(model, request: GenerationRequest, segments, frame_start: int, ordered: list[Strip],
+              options: dict) -> Result:
+    """The engine call for the request's kind (worker thread)."""
+    from .engine import model_core
+
     if request.kind == "compose":
         return Result(model_core.compose(model, segments, **options), frame_start, ordered)
     if request.kind == "regenerate":
@@ -148,46 +203,58 @@ def run_request(request: GenerationRequest, progress: Callable[[int, int], None]
                              f"or path differs from the take: unlock it, or undo the change.")
         motion = model_core.regenerate(model, request.previous, segments, strips=request.regenerate,
                                        seeds=request.seeds, **options)
-        return Result(motion, frame_start, ordered, plan.kept, plan.regenerated)
+        return Result(motion, frame_start, ordered, kept=plan.kept, regenerated=plan.regenerated)
     if request.kind == "continue":
         motion = model_core.continue_from(model, request.previous, segments, at_frame=request.at_frame, **options)
         return Result(motion, request.frame_start, list(request.kept_strips) + ordered)
     raise ValueError(f"unknown request kind {request.kind!r}: use 'compose', 'regenerate' or 'continue'")
 
 
+def _edit_record(request: GenerationRequest, result: Result) -> dict | None:
+    """What an edit's provenance adds: that it is one, and of which take (None for a composition)."""
+    if request.kind == "regenerate":
+        return dict(kind="regenerate", source_take=request.source_take, regenerated=result.regenerated)
+    if request.kind == "continue":
+        return dict(kind="continue", source_take=request.source_take, at_frame=request.at_frame)
+    return None
+
+
 def apply_result(scene, request: GenerationRequest, result: Result):
     """Write the motion into `scene` as a new take (main thread); returns apply's TakeInfo."""
-    from .apply import apply_motion
-
     import bpy
 
     from . import take_source
+    from .apply import apply_motion
     from .properties import write_strips
 
+    last_frame = max(strip.end for strip in request.strips) - 1  # frame_end is inclusive
     info = apply_motion(scene, result.motion, seed=request.seed, frame_start=result.frame_start,
-                        smpl_model_path=request.settings.smpl_model_path)
-    take_source.store(bpy.data.actions[info.action_name], result.motion, result.strips, result.frame_start,
-                      request.scene_fps)
+                        smpl_model_path=request.settings.smpl_model_path, frame_end=last_frame)
+    action = bpy.data.actions[info.action_name]
+    take_source.store(action, result.motion, result.strips, result.frame_start, request.scene_fps)
+    if result.provenance is not None:
+        provenance.write(action, result.provenance)
     source = bpy.data.actions.get(request.source_take) if request.source_take else None
     if source is not None:
         from .armature import find_armature
         from .key_signs import match_kept_signs
-        match_kept_signs(find_armature(scene), bpy.data.actions[info.action_name], source)
+        match_kept_signs(find_armature(scene), action, source)
     if request.rewrite is not None:
         write_strips(scene, request.rewrite, scene.flowmdm_strip_index)
-    if scene.flowmdm.new_seed_each_take:
-        scene.flowmdm.seed = request.seed + 1
+    if request.reproduces:
+        return info  # a re-run leaves the scene's next seed alone
+    scene.flowmdm.seed = request.seed + 1 if scene.flowmdm.new_seed_each_take else request.seed
     return info
 
 
-def cancelled_error() -> type[BaseException]:
-    return submodule("composition").Cancelled
+class Cancelled(Exception):
+    """The run stopped at the user's request (composition's Cancelled, without importing torch)."""
 
 
 def generate_blocking(scene, settings: Settings, on_progress: Callable[[jobs.Progress], None] | None = None,
                       request: GenerationRequest | None = None):
-    """Snapshot (or take `request`), run and apply on this thread (background mode, tests, batch);
-    returns TakeInfo."""
+    """Snapshot (or take ``request``), compose and apply on this thread (background mode, tests,
+    batch); returns TakeInfo."""
     request = request or snapshot_request(scene, settings)
     result = jobs.run_blocking(lambda progress, cancel: run_request(request, progress, cancel), on_progress)
     return apply_result(scene, request, result)

@@ -22,7 +22,7 @@ def validate_path(points, where: str = "path") -> np.ndarray:
         if isinstance(point, (str, bytes)) or not hasattr(point, "__len__") or len(point) != 2 or not all(
                 isinstance(v, numbers.Real) and not isinstance(v, bool) for v in point):
             raise ValueError(f"{where}: point {i} must be [x, y] (two numbers, metres), got {point!r}")
-        if not all(math.isfinite(float(v)) for v in point):
+        if not all(_finite(v) for v in point):
             raise ValueError(f"{where}: point {i} is not finite ({point!r}); use real numbers in metres")
     array = np.asarray(rows, dtype=np.float64)
     if np.abs(array).max() > 1e5:
@@ -44,3 +44,10 @@ def positions_along(path: np.ndarray, count: int) -> np.ndarray:
 
 def path_length(path: np.ndarray) -> float:
     return float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum())
+
+
+def _finite(value) -> bool:
+    try:
+        return math.isfinite(float(value))
+    except OverflowError:  # an integer too large for a float
+        return False

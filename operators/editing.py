@@ -1,14 +1,14 @@
-"""Edit operators: the Generate operator's worker, progress, Esc cancel, takes and undo, with
-another request (flowmdm_blender/edit_requests.py builds them from the scene)."""
+"""Edit operators: the Generate operator's worker and timer, progress, Esc cancel, takes and one
+undo step, with another request (flowmdm_blender/edit_requests.py builds them from the scene)."""
 
 from ..flowmdm_blender import edit_requests
-from .generate import RUNNERS, GenerationOperator, _settings
+from .generate import JOBS, GenerationOperator, _settings
 
 
 class _EditOperator(GenerationOperator):
     @classmethod
     def poll(cls, context):
-        return context.scene is not None and not RUNNERS and edit_requests.source_take(context.scene) is not None
+        return context.scene is not None and not JOBS and edit_requests.source_take(context.scene) is not None
 
 
 class FLOWMDM_OT_regenerate_selected(_EditOperator):

@@ -15,11 +15,6 @@ EXT = "bl_ext.user_default.flowmdm"
 BLEND = 15  # 0.5 s at the tiny model's 30 fps
 
 
-class Event:
-    def __init__(self, type, value='NOTHING'):
-        self.type, self.value = type, value
-
-
 def module(name):
     return importlib.import_module(f"{EXT}.{name}")
 
@@ -217,17 +212,54 @@ def test_cancel_of_a_regenerate_leaves_the_scene_untouched(flowmdm_scene, prefs)
     before = (sorted(bpy.data.actions.keys()), armature(scene).animation_data.action.name,
               [(s.text, s.start, s.duration) for s in scene.flowmdm_strips])
     scene.flowmdm_strip_index = 1
-    assert bpy.ops.flowmdm.regenerate_selected(interactive=True) == {'RUNNING_MODAL'}
-    op, runner = generate.MODAL[-1], generate.RUNNERS[-1]
-    while runner.messages.empty() and runner.running:
+    assert bpy.ops.flowmdm.regenerate_selected(interactive=True) == {'FINISHED'}  # no modal: autosave runs
+    generation = generate.JOBS[-1]
+    runner = generation.runner
+    assert bpy.app.timers.is_registered(generation.timer) and generation.request.kind == "regenerate"
+    while runner.messages.empty() and runner.running:  # wait for the first step (1000 take far longer)
         runner.join(0.01)
-    assert op.modal(bpy.context, Event('TIMER')) == {'RUNNING_MODAL'}
-    assert op.modal(bpy.context, Event('ESC', 'PRESS')) == {'RUNNING_MODAL'}
+    assert generation.tick() == generate.TIMER_INTERVAL_S
+    job = bpy.context.window_manager.flowmdm_job
+    assert job.running and job.status.startswith("Step ")
+    assert not bpy.ops.flowmdm.extend.poll()  # one job at a time
+    assert bpy.ops.flowmdm.cancel() == {'FINISHED'}  # what Esc and the Cancel button run
     runner.join(120)
-    assert op.modal(bpy.context, Event('TIMER')) == {'CANCELLED'}
+    assert generation.tick() is None
+    assert job.status == "Cancelled: the scene is unchanged" and generate.JOBS == []
+    assert not bpy.app.timers.is_registered(generation.timer)
     after = (sorted(bpy.data.actions.keys()), armature(scene).animation_data.action.name,
              [(s.text, s.start, s.duration) for s in scene.flowmdm_strips])
     assert after == before
+
+
+def test_an_edit_runs_on_the_timer_like_generate_and_records_what_it_edited(flowmdm_scene, prefs):
+    import json
+    generate, provenance = module("operators.generate"), module("flowmdm_blender.provenance")
+    scene = flowmdm_scene
+    first = generated(scene)
+    assert provenance.read(first)["edit_kind"] == ""
+    scene.flowmdm_strip_index = 1
+    assert bpy.ops.flowmdm.regenerate_selected(interactive=True) == {'FINISHED'}
+    job = bpy.context.window_manager.flowmdm_job
+    generation = generate.JOBS[-1]
+    assert job.running and generation.undo_message == "Regenerate Selected"
+    assert armature(scene).animation_data.action == first  # nothing is written before the timer applies it
+    generation.runner.join(120)
+    assert generation.tick() is None
+    second = armature(scene).animation_data.action
+    assert second != first and not job.running and job.status == f"{second.name} written" and job.error == ""
+    record = provenance.read(second)
+    assert (record["edit_kind"], record["edit_source_take"]) == ("regenerate", first.name)
+    assert json.loads(record["edit_regenerated"]) == [1]
+    assert json.loads(record["strip_texts"]) == [text for text, _, _ in ROWS]
+    with pytest.raises(RuntimeError, match=f"is an edit \\(regenerate\\) of take '{first.name}'"):
+        bpy.ops.flowmdm.take_reproduce(action_name=second.name)
+
+    set_strips(scene, ROWS + [("kick", 121, 30)])
+    assert bpy.ops.flowmdm.extend() == {'FINISHED'}
+    record = provenance.read(armature(scene).animation_data.action)
+    assert (record["edit_kind"], record["edit_source_take"], record["edit_at_frame"]) == ("continue", second.name, 119)
+    assert json.loads(record["strip_texts"]) == [text for text, _, _ in ROWS] + ["kick"]
 
 
 def add_curve(name, kind, points, location=(0.0, 0.0, 0.0)):
@@ -308,6 +340,26 @@ class Layout:
     column = row
 
 
+def test_reproduce_take_follows_the_paths_the_take_was_made_with(flowmdm_scene, prefs):
+    scene = flowmdm_scene
+    scene.render.fps = 30
+    set_strips(scene, ROWS[:1])
+    curve = add_curve("walkway", 'POLY', [(0, 0, 0), (1, 0, 0), (1, 1, 0)])
+    scene.flowmdm_strips[0].path = curve
+    assert bpy.ops.flowmdm.generate() == {'FINISHED'}
+    first = armature(scene).animation_data.action
+    first_name = first.name
+    scene.flowmdm_strips[0].path = None  # the curve is unset (or moved) afterwards
+    bpy.data.objects.remove(curve)
+    assert bpy.ops.flowmdm.take_reproduce(action_name=first_name) == {'FINISHED'}
+    again = armature(scene).animation_data.action
+    assert again != first
+    expected, got = keys(bpy.data.actions[first_name], scene), keys(again, scene)
+    assert expected.keys() == got.keys()
+    for channel in expected:
+        np.testing.assert_array_equal(got[channel], expected[channel])
+
+
 def test_the_strip_row_shows_select_lock_and_changed(flowmdm_scene, prefs):
     strip_list = module("ui.strip_list")
     scene = flowmdm_scene
@@ -350,17 +402,21 @@ def test_strip_seeds_and_selected_strips(flowmdm_scene, prefs):
     first = generated(scene)
     scene.flowmdm_strip_index = 1
     bpy.ops.flowmdm.regenerate_selected()
-    again = armature(scene).animation_data.action
+    a = keys(armature(scene).animation_data.action, scene)
     bpy.ops.flowmdm.take_set(action_name=first.name)
-    bpy.ops.flowmdm.regenerate_selected()  # same strip, same seed: the same motion
-    same = armature(scene).animation_data.action
-    a, b = keys(again, scene), keys(same, scene)
-    assert all(np.array_equal(a[k], b[k]) for k in a)
+    assert scene.flowmdm.new_seed_each_take  # the scene seed moved on: the strip (seed 0) is re-rolled
+    bpy.ops.flowmdm.regenerate_selected()
+    b = keys(armature(scene).animation_data.action, scene)
+    assert any(np.abs(b[k][40:80, 1] - a[k][40:80, 1]).max() > 1e-3 for k in a)
     bpy.ops.flowmdm.take_set(action_name=first.name)
-    scene.flowmdm_strips[1].seed = 7
+    scene.flowmdm_strips[1].seed = 7  # pinned: the same motion whatever the scene seed
     bpy.ops.flowmdm.regenerate_selected()
     c = keys(armature(scene).animation_data.action, scene)
     assert any(np.abs(c[k][40:80, 1] - a[k][40:80, 1]).max() > 1e-3 for k in a)
+    bpy.ops.flowmdm.take_set(action_name=first.name)
+    bpy.ops.flowmdm.regenerate_selected()
+    same = keys(armature(scene).animation_data.action, scene)
+    assert all(np.array_equal(c[k], same[k]) for k in c)
 
     bpy.ops.flowmdm.take_set(action_name=first.name)
     scene.flowmdm_strips[0].select = scene.flowmdm_strips[2].select = True
