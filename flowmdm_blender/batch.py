@@ -31,6 +31,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from . import batch_guard
+from .batch_editing import add_edit_arguments, check_edit_arguments
 from .batch_guard import log
 from .engine import model_core, submodule
 
@@ -81,6 +82,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "replaced by each run)")
     parser.add_argument("--log-level", default="info", type=str.lower, choices=("debug", "info", "warning", "error"),
                         help="info (default) prints each output; warning and error only problems")
+    add_edit_arguments(parser)  # --from / --regenerate (batch_editing.py)
     return parser
 
 
@@ -183,6 +185,10 @@ def main(argv: list[str] | None = None) -> int:
 def _main(args) -> int:
     try:
         jobs, skipped = plan_jobs(args)
+        try:
+            check_edit_arguments(args, args.timeline or DEMO_TIMELINE)
+        except ValueError as error:  # model_core.cli's message
+            raise BatchError(str(error)) from None
     except BatchError as error:
         log().error(str(error))
         return 2

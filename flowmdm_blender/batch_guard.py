@@ -58,7 +58,8 @@ class _StandardStreams(logging.Handler):
 
 def configure_logging(level: str) -> None:
     logger = log()
-    for handler in [h for h in logger.handlers if isinstance(h, _StandardStreams)]:
+    # by name: the repository's module and the installed extension's copy (bl_ext...) share the logger
+    for handler in [h for h in logger.handlers if type(h).__name__ == _StandardStreams.__name__]:
         logger.removeHandler(handler)
     logger.addHandler(_StandardStreams())
     logger.setLevel(level.upper())

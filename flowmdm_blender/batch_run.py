@@ -8,6 +8,7 @@ import os
 import sys
 import time
 
+from .batch_editing import edit_request
 from .batch_guard import OutputTaken, log, output_locks
 from .batch_summary import base_record, skipped_record, write_summary
 from .engine import model_core
@@ -112,7 +113,7 @@ def run_job(job, args, settings, model_fps: float, record: dict) -> None:
     scene.flowmdm.seed = args.seed
     bar, on_progress = _progress_bar(job.timeline.stem)
     try:
-        request = generate.snapshot_request(scene, settings)
+        request = edit_request(scene, settings, args) or generate.snapshot_request(scene, settings)
         result = jobs.run_blocking(lambda progress, cancel: generate.run_request(request, progress, cancel),
                                    on_progress)
         info = generate.apply_result(scene, request, result)

@@ -4,17 +4,20 @@
 `run_request` runs the engine on those values (on the worker thread, never touching bpy);
 `apply_result` writes the motion into the scene on the main thread as a new take.
 `generate_blocking` chains them for background mode, tests and the batch command.
+A request is a "compose" (every strip), a "regenerate" (some strips of a previous take, the rest
+kept) or a "continue" (a previous take up to a frame, then new strips); edit_requests.py builds the
+last two from the scene.
 """
 from __future__ import annotations
 
 import json
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable
 
 from . import jobs, model_cache, provenance
 from .engine import submodule
-from .strips import Strip, TrainedRange, has_errors, model_segments, validate
+from .strips import Strip, TrainedRange, has_errors, in_time_order, model_segments, validate
 
 # preference enum → the dataset whose trained range applies before a model is loaded
 CHOICE_DATASET = {'DEMO': "procedural", 'BABEL': "babel", 'HUMANML': "humanml", 'CUSTOM': "babel"}
@@ -37,11 +40,23 @@ class Settings:
 
 @dataclass
 class GenerationRequest:
-    strips: list[Strip]
+    strips: list[Strip]  # continue: only the strips after the kept part
     scene_fps: float
     seed: int
     settings: Settings
     scene_name: str = ""
+    kind: str = "compose"  # "compose" | "regenerate" | "continue"
+    previous: object = None  # regenerate / continue: the source take's Motion (take_source.motion_from_action)
+    regenerate: tuple = ()  # regenerate: strips (0-based, time order) redone even if unchanged
+    locked: tuple = ()  # regenerate: strips (time order) that must keep their motion
+    at_frame: int | None = None  # continue: last kept model frame of `previous` (None: its last)
+    frame_start: int | None = None  # continue: the scene frame `previous` starts on
+    kept_strips: list = field(default_factory=list)  # continue: previous' strips that stay (the last cut)
+    paths: list | None = None  # per strip in time order: model-frame [[x, y], ...] or None
+    path_heading: bool = False
+    seeds: list | None = None  # regenerate: one seed per strip (time order)
+    rewrite: list | None = None  # continue: the scene's strip list once the take is written
+    source_take: str = ""  # regenerate / continue: the action `previous` came from (its key signs are kept)
     reproduces: str = ""  # the take this request re-runs (Reproduce Take), else ""
 
 
@@ -100,8 +115,10 @@ def snapshot_request(scene, settings: Settings) -> GenerationRequest:
     issues = validate(strips, scene_fps(scene), trained_range(settings))
     if has_errors(issues):
         raise ValueError("; ".join(issue.message for issue in issues if issue.level == "ERROR"))
+    from .edit_requests import sampled_paths
     return GenerationRequest(strips=strips, scene_fps=scene_fps(scene), seed=scene.flowmdm.seed,
-                             settings=settings, scene_name=scene.name)
+                             settings=settings, scene_name=scene.name, paths=sampled_paths(scene, strips),
+                             path_heading=scene.flowmdm.path_heading)
 
 
 def request_from_take(action, scene) -> GenerationRequest:
@@ -115,6 +132,10 @@ def request_from_take(action, scene) -> GenerationRequest:
         raise ValueError(f"Take '{action.name}' was made with {path}, which is not there any more.")
     if provenance.checkpoint_sha256(path) != record["checkpoint_sha256"]:
         raise ValueError(f"{path} has changed since take '{action.name}' was made: its motion cannot be reproduced.")
+    if record.get("edit_kind"):
+        raise ValueError(f"Take '{action.name}' is an edit ({record['edit_kind']}) of take "
+                         f"'{record['edit_source_take']}': Reproduce Take re-runs whole generations only; run the "
+                         f"edit again on that take instead.")
     texts = json.loads(record["strip_texts"])
     strips = [Strip(text, start, length) for text, start, length in
               zip(texts, record["strip_starts"], record["strip_lengths"])]
@@ -123,18 +144,23 @@ def request_from_take(action, scene) -> GenerationRequest:
                         smpl_model_path=record["smpl_model_path"] or None, sampler=record["sampler"],
                         precision=record["precision"])
     return GenerationRequest(strips=strips, scene_fps=record["scene_fps"], seed=record["seed"], settings=settings,
-                             scene_name=scene.name, reproduces=action.name)
+                             scene_name=scene.name, reproduces=action.name,
+                             paths=json.loads(record.get("paths", "null")),
+                             path_heading=bool(record.get("path_heading", False)))
 
 
 @dataclass
 class Result:
     motion: object  # model_core.composition.Motion
     frame_start: int  # scene frame of the first strip
+    strips: list = field(default_factory=list)  # what the take is made from, time order (take_source)
+    kept: list | None = None  # regenerate: strips kept / regenerated (time order)
+    regenerated: list | None = None
     provenance: dict | None = None  # provenance.describe(...) of this run
 
 
 def run_request(request: GenerationRequest, progress: Callable[[int, int], None] | None = None, cancel=None) -> Result:
-    """Load (or reuse) the model and compose the strips. Runs off the main thread: no bpy here."""
+    """Load (or reuse) the model and compose, regenerate or continue. Off the main thread: no bpy here."""
     settings = request.settings
     device = model_cache.resolve_device(settings.device)
     model = model_cache.get_model(settings.checkpoint, settings.clip_path, device)
@@ -145,30 +171,76 @@ def run_request(request: GenerationRequest, progress: Callable[[int, int], None]
         guidance = 1.0  # trained without text dropout: compose fixes it at 1, the record says so
     bpe_fraction = config.bpe_fraction if settings.bpe_fraction is None else settings.bpe_fraction
     precision = submodule("precision").resolve_precision(settings.precision, device).name
+    ordered = [request.strips[i] for i in in_time_order(request.strips)]
+    options = dict(steps=settings.steps, guidance=guidance, bpe_fraction=bpe_fraction, seed=request.seed,
+                   device=device, precision=precision, sampler=settings.sampler, progress=progress, cancel=cancel,
+                   paths=request.paths, path_heading=request.path_heading)
     composition = submodule("composition")
     try:
-        motion = composition.compose(
-            model, segments, steps=settings.steps, guidance=guidance, bpe_fraction=bpe_fraction,
-            seed=request.seed, device=device, precision=precision, sampler=settings.sampler,
-            progress=progress, cancel=cancel)
+        result = _run_kind(model, request, segments, frame_start, ordered, options)
     except composition.Cancelled:
         raise Cancelled("generation cancelled") from None
-    record = provenance.describe(settings, request.strips, request.scene_fps, request.seed, guidance=guidance,
-                                 bpe_fraction=bpe_fraction, precision=precision, device=str(device))
-    return Result(motion=motion, frame_start=frame_start, provenance=record)
+    made_of = request.strips if request.kind != "continue" else result.strips
+    result.provenance = provenance.describe(
+        settings, made_of, request.scene_fps, request.seed, guidance=guidance, bpe_fraction=bpe_fraction,
+        precision=precision, device=str(device), paths=request.paths, path_heading=request.path_heading,
+        edit=_edit_record(request, result))
+    return result
+
+
+def _run_kind(model, request: GenerationRequest, segments, frame_start: int, ordered: list[Strip],
+              options: dict) -> Result:
+    """The engine call for the request's kind (worker thread)."""
+    from .engine import model_core
+
+    if request.kind == "compose":
+        return Result(model_core.compose(model, segments, **options), frame_start, ordered)
+    if request.kind == "regenerate":
+        plan = model_core.plan_edit(request.previous, segments, request.regenerate, request.paths)
+        touched = [i for i in request.locked if i in plan.regenerated]
+        if touched:
+            raise ValueError(f"Strip {touched[0] + 1} ('{segments[touched[0]][0]}') is locked, but its text, length "
+                             f"or path differs from the take: unlock it, or undo the change.")
+        motion = model_core.regenerate(model, request.previous, segments, strips=request.regenerate,
+                                       seeds=request.seeds, **options)
+        return Result(motion, frame_start, ordered, kept=plan.kept, regenerated=plan.regenerated)
+    if request.kind == "continue":
+        motion = model_core.continue_from(model, request.previous, segments, at_frame=request.at_frame, **options)
+        return Result(motion, request.frame_start, list(request.kept_strips) + ordered)
+    raise ValueError(f"unknown request kind {request.kind!r}: use 'compose', 'regenerate' or 'continue'")
+
+
+def _edit_record(request: GenerationRequest, result: Result) -> dict | None:
+    """What an edit's provenance adds: that it is one, and of which take (None for a composition)."""
+    if request.kind == "regenerate":
+        return dict(kind="regenerate", source_take=request.source_take, regenerated=result.regenerated)
+    if request.kind == "continue":
+        return dict(kind="continue", source_take=request.source_take, at_frame=request.at_frame)
+    return None
 
 
 def apply_result(scene, request: GenerationRequest, result: Result):
     """Write the motion into `scene` as a new take (main thread); returns apply's TakeInfo."""
     import bpy
 
+    from . import take_source
     from .apply import apply_motion
+    from .properties import write_strips
 
     last_frame = max(strip.end for strip in request.strips) - 1  # frame_end is inclusive
     info = apply_motion(scene, result.motion, seed=request.seed, frame_start=result.frame_start,
                         smpl_model_path=request.settings.smpl_model_path, frame_end=last_frame)
+    action = bpy.data.actions[info.action_name]
+    take_source.store(action, result.motion, result.strips, result.frame_start, request.scene_fps)
     if result.provenance is not None:
-        provenance.write(bpy.data.actions[info.action_name], result.provenance)
+        provenance.write(action, result.provenance)
+    source = bpy.data.actions.get(request.source_take) if request.source_take else None
+    if source is not None:
+        from .armature import find_armature
+        from .key_signs import match_kept_signs
+        match_kept_signs(find_armature(scene), action, source)
+    if request.rewrite is not None:
+        write_strips(scene, request.rewrite, scene.flowmdm_strip_index)
     if request.reproduces:
         return info  # a re-run leaves the scene's next seed alone
     scene.flowmdm.seed = request.seed + 1 if scene.flowmdm.new_seed_each_take else request.seed

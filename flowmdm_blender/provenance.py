@@ -5,6 +5,11 @@ can be re-run (Reproduce Take) or audited later. The checkpoint is named by path
 of its content (a file replaced under the same name is noticed); hashing a large official checkpoint
 takes seconds, so the hash is cached per path, size and modification time. No bpy here except in
 ``write``/``read``: ``describe`` and ``checkpoint_sha256`` run on the worker thread.
+
+An edit's take (Regenerate Selected, Extend, Continue, Generate ▸ Changed strips only) also says
+so: ``edit_kind`` ("regenerate" or "continue"), ``edit_source_take`` (the take it edited) and
+``edit_regenerated`` (JSON: the regenerated strips, 0-based in time order) or ``edit_at_frame``
+(the source's last kept model frame). A composition has ``edit_kind`` "".
 """
 from __future__ import annotations
 
@@ -50,9 +55,12 @@ def engine_version() -> str:
 
 
 def describe(settings, strips, scene_fps: float, seed: int, *, guidance: float, bpe_fraction: float,
-             precision: str, device: str) -> dict:
-    """The plain-value record of one run (``settings`` a generate.Settings, ``strips`` its Strips)."""
-    return {
+             precision: str, device: str, paths: list | None = None, path_heading: bool = False,
+             edit: dict | None = None) -> dict:
+    """The plain-value record of one run (``settings`` a generate.Settings, ``strips`` its Strips,
+    ``paths`` the model-frame path points per strip in time order, ``edit`` what an edit adds)."""
+    edit = edit or {}
+    record = {
         "checkpoint": settings.checkpoint,
         "checkpoint_sha256": checkpoint_sha256(settings.checkpoint),
         "clip_path": settings.clip_path or "",
@@ -69,7 +77,16 @@ def describe(settings, strips, scene_fps: float, seed: int, *, guidance: float, 
         "strip_texts": json.dumps([strip.text for strip in strips], ensure_ascii=False),
         "strip_starts": [int(strip.start) for strip in strips],
         "strip_lengths": [int(strip.duration) for strip in strips],
+        "paths": json.dumps(paths),
+        "path_heading": bool(path_heading),
+        "edit_kind": edit.get("kind", ""),
+        "edit_source_take": edit.get("source_take", ""),
     }
+    if edit.get("kind") == "regenerate":
+        record["edit_regenerated"] = json.dumps([int(i) for i in edit["regenerated"]])
+    elif edit.get("kind") == "continue":
+        record["edit_at_frame"] = int(edit["at_frame"])
+    return record
 
 
 def write(action, record: dict) -> None:

@@ -1,16 +1,19 @@
 """Generate a take from the strips: a worker thread composes, a bpy.app.timers callback applies the result.
 
-invoke() snapshots the scene, starts the worker and registers a timer; the operator then finishes, so
-no modal handler runs during the generation (Blender defers autosave while any window modal operator
-runs: wm_autosave_timer retries every 10 ms until it ends, and a run can take minutes). The timer
-drains the worker's queue every 0.1 s, shows progress and applies the result on the main thread,
-then pushes one undo step. Esc (a keymap item, active only while a job runs) or the Cancel button
-stops the worker between denoising steps and leaves the scene untouched. execute() (background
-mode, scripts, batch) runs the same steps synchronously. Nothing here imports torch: the worker does.
+invoke() builds the request (make_request()), starts the worker and registers a timer; the operator
+then finishes, so no modal handler runs during the generation (Blender defers autosave while any
+window modal operator runs: wm_autosave_timer retries every 10 ms until it ends, and a run can take
+minutes). The timer drains the worker's queue every 0.1 s, shows progress and applies the result on
+the main thread, then pushes one undo step. Esc (a keymap item, active only while a job runs) or the
+Cancel button stops the worker between denoising steps and leaves the scene untouched. execute()
+(background mode, scripts, batch) runs the same steps synchronously. Nothing here imports torch: the
+worker does. When some strips changed since the active take, Generate's invoke() first asks
+"Changed strips only" or "Everything" (`mode`). The edit operators (operators/editing.py) share all
+of this through GenerationOperator and differ in make_request().
 """
 import bpy
 from bpy.app.handlers import persistent
-from bpy.props import BoolProperty, StringProperty
+from bpy.props import BoolProperty, EnumProperty, StringProperty
 
 from ..flowmdm_blender import jobs, preferences
 
@@ -51,16 +54,6 @@ def _console_report(kind, message) -> None:
     print(f"FlowMDM: {message}")
 
 
-def _request(context, reproduce_take: str):
-    from ..flowmdm_blender import generate
-    if reproduce_take:
-        action = bpy.data.actions.get(reproduce_take)
-        if action is None:
-            raise ValueError(f"No take named '{reproduce_take}'")
-        return generate.request_from_take(action, context.scene)
-    return generate.snapshot_request(context.scene, _settings(context))
-
-
 def _push_undo(message: str) -> None:
     """One undo step for the take written by the timer (operators push theirs when they finish)."""
     if not bpy.app.background:
@@ -73,9 +66,9 @@ def _push_undo(message: str) -> None:
 class GenerationJob:
     """One background generation: the worker, and the timer callback that follows it."""
 
-    def __init__(self, request):
+    def __init__(self, request, undo_message: str):
         from ..flowmdm_blender import generate
-        self.request = request
+        self.request, self.undo_message = request, undo_message
         self.runner = jobs.JobRunner(lambda progress, cancel: generate.run_request(request, progress, cancel),
                                      generate.Cancelled)
         self.timer = self.tick  # one bound method: bpy.app.timers knows a callback by identity
@@ -118,7 +111,7 @@ class GenerationJob:
             _report_error(_console_report, RuntimeError(f"Scene '{self.request.scene_name}' was removed during generation."))
             return
         if _write_take(_console_report, lambda: generate.apply_result(scene, self.request, result)):
-            _push_undo("Generate Motion")
+            _push_undo(self.undo_message)
 
     def stop(self) -> None:
         if self in JOBS:
@@ -141,53 +134,100 @@ def _write_take(report, write_take) -> bool:
     return True
 
 
-class FLOWMDM_OT_generate(bpy.types.Operator):
-    """Compose motion for the strips with FlowMDM and key it as a new take (Esc or Cancel stops it)"""
-    bl_idname = "flowmdm.generate"
-    bl_label = "Generate Motion"
+class GenerationOperator(bpy.types.Operator):
+    """The worker, timer, progress, Esc cancel, take writing and undo step shared by Generate and the
+    edit operators (operators/editing.py); each says what it runs in make_request(). Not registered
+    itself: Blender cannot subclass a registered operator."""
     # No REGISTER: Repeat Last would re-run a whole generation on the UI thread. No UNDO either: the
-    # take is written later by the timer, which pushes its own undo step.
+    # take is written later by the timer, which pushes its own undo step (named after bl_label).
     bl_options = set()
 
     interactive: BoolProperty(
         name="Interactive", options={'HIDDEN', 'SKIP_SAVE'}, default=False,
         description="Use the worker thread and timer even in background mode (scripted drivers, tests)")
-    reproduce_take: StringProperty(
-        name="Reproduce Take", options={'HIDDEN', 'SKIP_SAVE'}, default="",
-        description="Re-run this take with the settings it recorded instead of the current strips")
 
     @classmethod
     def poll(cls, context):
         return context.scene is not None and not JOBS
 
+    def make_request(self, context):
+        """The request to run (plain values); each operator says what it runs."""
+        raise NotImplementedError
+
     def execute(self, context):
         if self.interactive:
-            return self.invoke(context, None)
+            return self._start(context)
         from ..flowmdm_blender import generate
         _job_state(context).error = ""
         try:
-            request = _request(context, self.reproduce_take)
+            request = self.make_request(context)
         except ValueError as error:
             _report_error(self.report, error)
             return {'CANCELLED'}
         written = _write_take(self.report, lambda: generate.generate_blocking(context.scene, request.settings,
                                                                               request=request))
         if written:
-            _push_undo("Generate Motion")
+            _push_undo(self.bl_label)
         return {'FINISHED'} if written else {'CANCELLED'}
 
     def invoke(self, context, event):
+        return self._start(context)
+
+    def _start(self, context):
+        """Build the request on the main thread, start the worker and its timer, and finish."""
         job = _job_state(context)
         job.error = ""
         try:
-            request = _request(context, self.reproduce_take)
+            request = self.make_request(context)
         except Exception as error:
             _report_error(self.report, error)
             return {'CANCELLED'}
-        GenerationJob(request).start()
+        GenerationJob(request, self.bl_label).start()
         _reset_job(job, "Loading model…")
         job.running = True
         return {'FINISHED'}
+
+
+class FLOWMDM_OT_generate(GenerationOperator):
+    """Compose motion for the strips with FlowMDM and key it as a new take (Esc or Cancel stops it)"""
+    bl_idname = "flowmdm.generate"
+    bl_label = "Generate Motion"
+
+    reproduce_take: StringProperty(
+        name="Reproduce Take", options={'HIDDEN', 'SKIP_SAVE'}, default="",
+        description="Re-run this take with the settings it recorded instead of the current strips")
+    mode: EnumProperty(
+        name="Regenerate", options={'SKIP_SAVE'}, default='ALL',
+        description="What to generate when strips changed since the active take (unset: changed strips only "
+                    "when some, not all, changed)",
+        items=(('CHANGED', "Changed strips only", "Keep every unchanged strip of the active take; regenerate the "
+                                                  "changed ones (locked strips never)"),
+               ('ALL', "Everything", "Generate every strip anew (locked strips keep their motion)")))
+
+    def make_request(self, context):
+        """Generate's request: a recorded take re-run (`reproduce_take`), everything, or the strips
+        changed since the active take (`mode`)."""
+        from ..flowmdm_blender import edit_requests, generate
+        if self.reproduce_take:
+            action = bpy.data.actions.get(self.reproduce_take)
+            if action is None:
+                raise ValueError(f"No take named '{self.reproduce_take}'")
+            return generate.request_from_take(action, context.scene)
+        if not self.properties.is_property_set("mode"):
+            self.mode = edit_requests.default_mode(context.scene)
+        return edit_requests.generate_request(context.scene, _settings(context), self.mode)
+
+    def invoke(self, context, event):
+        from ..flowmdm_blender import edit_requests
+        if not self.reproduce_take and not self.properties.is_property_set("mode") \
+                and edit_requests.default_mode(context.scene) == 'CHANGED':
+            self.mode, self.interactive = 'CHANGED', True  # the dialog's OK runs execute(): keep it in the background
+            return context.window_manager.invoke_props_dialog(self)
+        return self._start(context)
+
+    def draw(self, context):
+        self.layout.label(text="Some strips changed since the active take.")
+        self.layout.prop(self, "mode", expand=True)
 
 
 class FLOWMDM_OT_cancel(bpy.types.Operator):

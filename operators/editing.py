@@ -1,0 +1,41 @@
+"""Edit operators: the Generate operator's worker and timer, progress, Esc cancel, takes and one
+undo step, with another request (flowmdm_blender/edit_requests.py builds them from the scene)."""
+
+from ..flowmdm_blender import edit_requests
+from .generate import JOBS, GenerationOperator, _settings
+
+
+class _EditOperator(GenerationOperator):
+    @classmethod
+    def poll(cls, context):
+        return context.scene is not None and not JOBS and edit_requests.source_take(context.scene) is not None
+
+
+class FLOWMDM_OT_regenerate_selected(_EditOperator):
+    """Regenerate the selected strips (or the active one) as a new take; every other strip keeps its motion"""
+    bl_idname = "flowmdm.regenerate_selected"
+    bl_label = "Regenerate Selected"
+
+    def make_request(self, context):
+        return edit_requests.regenerate_selected_request(context.scene, _settings(context))
+
+
+class FLOWMDM_OT_extend(_EditOperator):
+    """Generate only the strips after the active take's last strip; the take's motion is kept exactly"""
+    bl_idname = "flowmdm.extend"
+    bl_label = "Extend"
+
+    def make_request(self, context):
+        return edit_requests.extend_request(context.scene, _settings(context))
+
+
+class FLOWMDM_OT_continue_from_pose(_EditOperator):
+    """Keep the active take up to the current frame and generate the strips after it from that pose"""
+    bl_idname = "flowmdm.continue_from_pose"
+    bl_label = "Continue from Current Pose"
+
+    def make_request(self, context):
+        return edit_requests.continue_request(context.scene, _settings(context), context.scene.frame_current)
+
+
+CLASSES = (FLOWMDM_OT_regenerate_selected, FLOWMDM_OT_extend, FLOWMDM_OT_continue_from_pose)
