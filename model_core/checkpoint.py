@@ -21,6 +21,7 @@ from .denoiser import FlowMDM
 from .positional import Rotary, timestep_table
 
 FORMAT = "flowmdm-blender/1"
+TRAIN_FORMAT = "flowmdm-blender/train-1"  # a slim checkpoint's training state, in a file beside it
 OFFICIAL_MARKER_KEY = "seqTransEncoder.project_in.weight"
 # present in some official files, absent in others (spec §4.1): ignored either way
 TOLERATED_KEYS = ("t_pos_encoder.pe", "seqTransEncoder.attn_layers.rotary_pos_emb.last_timestep")
@@ -63,10 +64,33 @@ def load_checkpoint(path: str | os.PathLike, clip_path: str | os.PathLike | None
     raise CheckpointError(f"{path}: {EXPECTED}; found {found}")
 
 
-def save_checkpoint(path: str | os.PathLike, model: FlowMDM, train_state: dict | None = None,
-                    extra: dict | None = None) -> Path:
-    """Write the own format (config inside; optional train_state for resuming). Atomic: tmp file + rename."""
+def train_state_path(path: str | os.PathLike) -> Path:
+    """Where a slim checkpoint's training state lives: demo_model.pt -> demo_model.train.pt beside it."""
     path = Path(path).expanduser()
+    return path.with_name(path.stem + ".train.pt")
+
+
+def read_train_state(path: str | os.PathLike) -> dict | None:
+    """The training state a slim checkpoint `path` keeps beside it (`train_state_path`); None if there is none."""
+    beside = train_state_path(path)
+    if not beside.is_file():
+        return None
+    payload = _read(beside, "cpu")
+    if not isinstance(payload, dict) or payload.get("format") != TRAIN_FORMAT:
+        raise CheckpointError(f"{beside}: not a '{TRAIN_FORMAT}' training state file written beside {Path(path).name}")
+    return payload["train_state"]
+
+
+def save_checkpoint(path: str | os.PathLike, model: FlowMDM, train_state: dict | None = None,
+                    extra: dict | None = None, slim: bool = False) -> Path:
+    """Write the own format (config inside; optional train_state for resuming). Atomic: tmp file + rename.
+
+    slim: the file holds what inference needs only and `train_state` goes to `train_state_path(path)`.
+    """
+    path = Path(path).expanduser()
+    if slim and train_state is not None:
+        _atomic_save({"format": TRAIN_FORMAT, "train_state": train_state}, train_state_path(path))
+        train_state = None
     state = {k: v.detach().cpu() for k, v in model.state_dict().items() if k not in REGENERABLE_KEYS}
     payload = {
         "format": FORMAT,
@@ -77,11 +101,15 @@ def save_checkpoint(path: str | os.PathLike, model: FlowMDM, train_state: dict |
         "train_state": train_state,
         "extra": extra,
     }
+    _atomic_save(payload, path)
+    return path
+
+
+def _atomic_save(payload: dict, path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     torch.save(payload, tmp)
     os.replace(tmp, path)
-    return path
 
 
 def load_weights(model: FlowMDM, state: dict[str, torch.Tensor], source: str = "checkpoint") -> None:

@@ -16,6 +16,9 @@ if TYPE_CHECKING:  # the text encoder module imports torch; DEMO_CHECKPOINT user
     from .text.learned import LearnedTextConfig
 
 DEMO_CHECKPOINT = Path(__file__).resolve().parent / "data" / "demo_model.pt"
+# The texts the bundled model was trained on (corpus/phrases.py), for the vocabulary help of checkpoints that
+# do not list their words; "fixed" is the first demo model. The demo2 run stores its words in the checkpoint.
+DEMO_PHRASING = "fixed"
 
 # The corpus is generated with this seed and size; the training RNG uses TRAIN_SEED.
 CORPUS_SEED = 0
@@ -38,3 +41,14 @@ def demo_text_config() -> LearnedTextConfig:
     from .text.learned import LearnedTextConfig
 
     return LearnedTextConfig(buckets=4096, dim=128, layers=2, heads=4, ff_size=256)
+
+
+def demo2_text_config() -> LearnedTextConfig:
+    """The demo2 encoder: character n-grams beside the token ids, so unseen word forms share features.
+
+    2,048 token rows + 4,096 n-gram rows of 128 keep the inference checkpoint under 8 MB (fp32).
+    """
+    from .text.learned import LearnedTextConfig
+
+    return LearnedTextConfig(buckets=2048, dim=128, layers=2, heads=4, ff_size=256, ngram_buckets=4096,
+                             ngram_min=3, ngram_max=5, token_dropout=0.1)

@@ -2,6 +2,7 @@
 
     python -m model_core.evaluate_demo [--checkpoint P] [--compositions N] [--steps 1000 50] [--seed S] [--quick]
     python -m model_core.evaluate_demo --editing [--steps 50]     # editing by inpainting, and paths
+    python -m model_core.evaluate_demo --paraphrases [PATH] [--steps 50]  # held-out phrasings, action names
 
 For each number of steps, every composition is sampled three ways (BPE at the model's fraction,
 absolute-only, relative-only) and scored for per-segment action accuracy (k-NN among real corpus clips),
@@ -19,6 +20,7 @@ import torch
 from .checkpoint import load_model
 from .demo import DEMO_CHECKPOINT
 from .evaluation.editing import editing_table, evaluate_editing, evaluate_paths
+from .evaluation.language import PARAPHRASES, language_report
 from .evaluation.reference import build_reference
 from .evaluation.run import confusion_lines, evaluate_variant, markdown_table, summary_lines, variants
 from .evaluation.scenarios import held_out_compositions
@@ -42,6 +44,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--markdown", type=Path, help="also write the report to this file")
     p.add_argument("--editing", action="store_true", help="evaluate editing instead: regenerate the middle strip "
                    "of each composition (blend and context variants) and follow paths")
+    p.add_argument("--paraphrases", type=Path, nargs="?", const=PARAPHRASES, metavar="PATH",
+                   help="score held-out paraphrases (default: the repository's tests/data/paraphrases.json) and "
+                   "the corpus' own action names, one segment each, instead of the compositions")
     return p.parse_args(argv)
 
 
@@ -107,6 +112,16 @@ def main(argv: list[str] | None = None) -> int:
     say("building the real-clip reference ...")
     reference = build_reference(per_action=per_action, held_out_per_action=3 if args.quick else 10,
                                 sequences=20 if args.quick else 150)
+    if args.paraphrases is not None:
+        try:
+            report = language_report(model, reference, steps_list, args.paraphrases, seed=args.seed,
+                                     device=args.device, precision=args.precision, progress=say)
+        except (FileNotFoundError, ValueError) as error:
+            raise SystemExit(f"error: {error}") from None
+        print(report)
+        if args.markdown:
+            args.markdown.write_text(report + "\n")
+        return 0
     scenes = held_out_compositions(compositions, fps=model.config.fps)
     if args.editing:
         print(editing_report(model, scenes, reference, steps_list, args))

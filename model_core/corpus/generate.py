@@ -15,6 +15,7 @@ from torch import Tensor
 
 from .actions import ACTION_NAMES, ACTIONS
 from .assemble import realise
+from .phrases import draw_phrase
 from .poses import FPS, ClipContext, ClipProgram, ease
 
 SECONDS_PER_ACTION = (1.0, 5.0)
@@ -57,8 +58,12 @@ def _cross_fade_weights(pre: int, frames: int, post: int) -> np.ndarray:
 
 
 def generate_sequence(rng: np.random.Generator, n_actions: int | None = None,
-                      actions: list[str] | None = None, durations: list[float] | None = None) -> Sample:
-    """A sequence of 1-4 random actions (or the given ones) with random durations and transitions."""
+                      actions: list[str] | None = None, durations: list[float] | None = None,
+                      phrasing: str = "fixed") -> Sample:
+    """A sequence of 1-4 random actions (or the given ones) with random durations and transitions.
+
+    The texts are drawn last, so a phrasing ("fixed" or "rich", phrases.py) changes the words, never the motion.
+    """
     if actions is None:
         actions = _pick_actions(rng, n_actions if n_actions is not None else int(rng.integers(1, 5)))
     unknown = [a for a in actions if a not in ACTIONS]
@@ -101,7 +106,7 @@ def generate_sequence(rng: np.random.Generator, n_actions: int | None = None,
         previous = program
 
     rotmats, translation, joints = realise(blended, heading0=rng.uniform(0.0, 2.0 * math.pi))
-    texts = [str(rng.choice(ACTIONS[name].phrasings)) for name in actions]
+    texts = [draw_phrase(rng, name, phrasing) for name in actions]
     return Sample(rotmats, translation, texts, lengths, list(actions), joints)
 
 
@@ -110,7 +115,7 @@ def generate_clip(action: str, rng: np.random.Generator, duration: float | None 
     return generate_sequence(rng, actions=[action], durations=None if duration is None else [duration])
 
 
-def build_corpus(seed: int, n_sequences: int) -> list[Sample]:
+def build_corpus(seed: int, n_sequences: int, phrasing: str = "fixed") -> list[Sample]:
     """n_sequences random sequences; sequence k depends only on (seed, k), never on n_sequences."""
     children = np.random.SeedSequence(seed).spawn(n_sequences)
-    return [generate_sequence(np.random.default_rng(child)) for child in children]
+    return [generate_sequence(np.random.default_rng(child), phrasing=phrasing) for child in children]

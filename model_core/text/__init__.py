@@ -1,7 +1,8 @@
 """Text encoders: CLIP ViT-B/32 for the official checkpoints, a small learned one for the demo model.
 
 A checkpoint declares its encoder as `{"kind": "clip"|"learned", "config": dict, "state_dict":
-dict|None}`; `build_text_encoder` turns that back into an object with `encode(texts) -> [N, 512]`,
+dict|None, "vocabulary": [word, ...] (optional: the words of the learned encoder's training texts)}`;
+`build_text_encoder` turns that back into an object with `encode(texts) -> [N, 512]`,
 and `text_encoder_spec` writes it.
 """
 from __future__ import annotations
@@ -43,6 +44,9 @@ def build_text_encoder(spec: dict, clip_path: str | os.PathLike | None = None,
                 encoder.load_state_dict(state)
             except RuntimeError as error:
                 raise ValueError(f"The checkpoint's learned text encoder does not match its config: {error}") from error
+        vocabulary = spec.get("vocabulary")
+        if vocabulary is not None:
+            encoder.vocabulary = tuple(str(word) for word in vocabulary)
         return encoder.to(device).eval()
     raise ValueError(f"Unknown text encoder kind {kind!r}: expected 'clip' or 'learned'.")
 
@@ -51,7 +55,10 @@ def text_encoder_spec(encoder: ClipTextEncoder | LearnedTextEncoder) -> dict:
     """The checkpoint entry that `build_text_encoder` reads back (CLIP weights are never stored)."""
     if isinstance(encoder, LearnedTextEncoder):
         state = {k: v.detach().cpu() for k, v in encoder.state_dict().items()}
-        return {"kind": "learned", "config": encoder.config.to_dict(), "state_dict": state}
+        spec = {"kind": "learned", "config": encoder.config.to_dict(), "state_dict": state}
+        if encoder.vocabulary is not None:
+            spec["vocabulary"] = sorted(encoder.vocabulary)
+        return spec
     if isinstance(encoder, ClipTextEncoder):
         config = {"hml_20_tokens": encoder.hml_20_tokens, "quick_gelu": encoder.quick_gelu}
         return {"kind": "clip", "config": config, "state_dict": None}

@@ -13,7 +13,8 @@ from pathlib import Path
 import torch
 
 from .. import demo
-from ..checkpoint import load_checkpoint
+from ..checkpoint import load_checkpoint, read_train_state, train_state_path
+from ..corpus.phrases import PHRASINGS, split_words
 from ..config import FlowMDMConfig
 from ..denoiser import FlowMDM
 from ..text import build_text_encoder
@@ -24,8 +25,11 @@ from .loop import TrainConfig, train
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="python -m model_core.training", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--preset", choices=("demo", "tiny", "official"), default="demo",
-                   help="model size: the bundled demo model, a tiny test model, or the official 512x8")
+    p.add_argument("--preset", choices=("demo", "demo2", "tiny", "official"), default="demo",
+                   help="model size: the first bundled demo model, demo2 (same denoiser, rich phrasings and a "
+                   "character n-gram text encoder), a tiny test model, or the official 512x8")
+    p.add_argument("--phrasing", choices=PHRASINGS, help="corpus texts: the fixed phrasings or the rich generator "
+                   "(default: rich for --preset demo2, fixed otherwise)")
     p.add_argument("--dataset", choices=("procedural", "babel", "humanml"), default="procedural")
     p.add_argument("--data-dir", type=Path, help="Babel folder (babel-smplh-30fps-male + babel-teach) or "
                                                  "the HumanML3D release folder")
@@ -42,6 +46,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--root-weight", type=float, default=1.0,
                    help="loss weight of the root channels (where the body goes and faces) relative to the "
                    "others; 1 = the official plain mean")
+    p.add_argument("--lambda-fc", type=float, default=0.0, help="foot contact loss weight: predicted feet should "
+                   "not move where the training feet are planted (squared m/s); 0 = off, the official loss")
+    p.add_argument("--lambda-vel", type=float, default=0.0, help="feature velocity loss weight; 0 = off")
+    p.add_argument("--slim", action="store_true", help="--out holds inference weights only; the training state "
+                   "goes beside it (OUT.train.pt), where --resume finds it")
     p.add_argument("--bf16", action="store_true", help="bf16 autocast for the forward pass")
     p.add_argument("--device", default="cpu")
     p.add_argument("--out", type=Path, required=True, help="checkpoint written every --save-every steps")
@@ -53,7 +62,7 @@ def build_dataset(args: argparse.Namespace):
     """(dataset, codec) for the chosen source."""
     if args.dataset == "procedural":
         from .procedural import procedural_dataset
-        return procedural_dataset(args.corpus_seed, args.sequences)
+        return procedural_dataset(args.corpus_seed, args.sequences, phrasing=phrasing_of(args))
     if args.data_dir is None:
         raise SystemExit(f"--dataset {args.dataset} needs --data-dir (the dataset folder in its published layout)")
     if args.dataset == "babel":
@@ -63,9 +72,13 @@ def build_dataset(args: argparse.Namespace):
     return humanml_dataset(args.data_dir)
 
 
+def phrasing_of(args: argparse.Namespace) -> str:
+    return args.phrasing or ("rich" if args.preset == "demo2" else "fixed")
+
+
 def new_model(args: argparse.Namespace, codec) -> FlowMDM:
     dataset_name = args.dataset
-    if args.preset == "demo":
+    if args.preset in ("demo", "demo2"):
         config = demo.demo_config(dataset_name)
     elif args.preset == "tiny":
         config = FlowMDMConfig.tiny(dataset=dataset_name, feature_dim=None)
@@ -73,8 +86,8 @@ def new_model(args: argparse.Namespace, codec) -> FlowMDM:
         config = FlowMDMConfig(dataset=dataset_name)
     model = FlowMDM(config)
     if dataset_name == "procedural":
-        text_config = demo.demo_text_config() if args.preset != "tiny" else LearnedTextConfig(
-            buckets=512, dim=32, layers=1, heads=2, ff_size=64)
+        text_config = {"demo": demo.demo_text_config, "demo2": demo.demo2_text_config}.get(
+            args.preset, lambda: LearnedTextConfig(buckets=512, dim=32, layers=1, heads=2, ff_size=64))()
         model.text_encoder = LearnedTextEncoder(text_config)
     else:
         if args.clip is None:
@@ -86,6 +99,11 @@ def new_model(args: argparse.Namespace, codec) -> FlowMDM:
     return model
 
 
+def training_vocabulary(dataset) -> tuple[str, ...]:
+    """The words of every training text, stored with a learned text encoder (the UI's vocabulary help)."""
+    return tuple(sorted({w for sample in dataset.samples for text in sample.texts for w in split_words(text)}))
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     if args.threads:
@@ -93,7 +111,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         config = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, seed=args.seed,
                              save_every=args.save_every, log_every=args.log_every, bf16=args.bf16,
-                             root_weight=args.root_weight)
+                             root_weight=args.root_weight, lambda_fc=args.lambda_fc, lambda_vel=args.lambda_vel)
     except ValueError as error:
         print(f"error: --{error}", file=sys.stderr)
         return 2
@@ -109,17 +127,19 @@ def main(argv: list[str] | None = None) -> int:
             print(f"error: --resume given but {args.out} does not exist", file=sys.stderr)
             return 2
         checkpoint = load_checkpoint(args.out, clip_path=args.clip, device=args.device)
-        model, resume_state = checkpoint.model, checkpoint.train_state
+        model, resume_state = checkpoint.model, checkpoint.train_state or read_train_state(args.out)
         if resume_state is None:
-            print(f"error: {args.out} holds no training state to resume", file=sys.stderr)
+            print(f"error: {args.out} holds no training state to resume (nor is there a "
+                  f"{train_state_path(args.out).name} beside it)", file=sys.stderr)
             return 2
     else:
         model = new_model(args, codec).to(args.device)
-    if isinstance(model.text_encoder, torch.nn.Module):
+    if isinstance(model.text_encoder, LearnedTextEncoder):
         model.text_encoder.to(args.device)
+        model.text_encoder.vocabulary = training_vocabulary(dataset)
     n_params = sum(p.numel() for p in model.parameters())
     print(f"model: {n_params / 1e6:.2f} M denoiser parameters, config {model.config.to_dict()}")
-    train(model, dataset, config, args.out, resume_state=resume_state)
+    train(model, dataset, config, args.out, resume_state=resume_state, slim=args.slim)
     print(f"saved {args.out}")
     return 0
 

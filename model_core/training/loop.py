@@ -17,6 +17,7 @@ import torch
 from ..checkpoint import save_checkpoint
 from ..diffusion import official_schedule, q_sample
 from .data import Batch, MotionDataset
+from .feet import foot_contact_loss, velocity_loss
 
 TIMESTEP_BANDS = 4          # loss is logged per quarter of the chain: [0, 250), [250, 500), ...
 
@@ -33,10 +34,15 @@ class TrainConfig:
     grad_clip: float | None = 1.0
     bf16: bool = False          # autocast the forward in bf16 (CPUs with AMX, recent GPUs)
     root_weight: float = 1.0    # weight of the codec's root channels in the x0 loss; 1 = the official plain mean
+    lambda_fc: float = 0.0      # foot contact term (feet.py); 0 = the official x0 loss alone
+    lambda_vel: float = 0.0     # feature velocity term (feet.py)
 
     def __post_init__(self):
         if not self.root_weight > 0:  # 0 ignores, a negative weight rewards root error
             raise ValueError(f"root weight must be positive (1 = the official plain mean), got {self.root_weight}")
+        for name in ("lambda_fc", "lambda_vel"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name.replace('_', '-')} must be 0 (off) or positive, got {getattr(self, name)}")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -69,8 +75,11 @@ def channel_weights(model, root_weight: float) -> torch.Tensor:
 
 
 def training_loss(model, batch: Batch, schedule, generator: torch.Generator, bf16: bool = False,
-                  root_weight: float = 1.0):
-    """(mean loss, per-sample loss [B], timesteps [B]) for one batch."""
+                  root_weight: float = 1.0, lambda_fc: float = 0.0, lambda_vel: float = 0.0):
+    """(mean loss, per-sample loss [B], timesteps [B]) for one batch.
+
+    lambda_fc / lambda_vel add the foot contact and velocity terms; at 0 they are not computed at all.
+    """
     cfg = model.config
     device = batch.features.device
     B = batch.features.shape[0]
@@ -85,6 +94,11 @@ def training_loss(model, batch: Batch, schedule, generator: torch.Generator, bf1
     weights = channel_weights(model, root_weight).to(device)                          # [D], all 1.0 at weight 1
     error = ((x0_hat.float() - batch.features) ** 2 * weights).mean(dim=-1) * batch.valid  # [B, T]
     per_sample = error.sum(dim=1) / batch.valid.sum(dim=1).clamp_min(1)
+    if lambda_fc:
+        per_sample = per_sample + lambda_fc * foot_contact_loss(model.codec, x0_hat.float(), batch.features,
+                                                                batch.valid, model.config.fps)
+    if lambda_vel:
+        per_sample = per_sample + lambda_vel * velocity_loss(x0_hat.float(), batch.features, batch.valid)
     return per_sample.mean(), per_sample.detach(), t
 
 
@@ -96,9 +110,11 @@ def trainable_parameters(model) -> list[torch.nn.Parameter]:
 
 
 def train(model, dataset: MotionDataset, config: TrainConfig, out_path: str | Path,
-          resume_state: dict | None = None, log: Callable[[str], None] | None = None, progress: bool = True) -> dict:
+          resume_state: dict | None = None, log: Callable[[str], None] | None = None, progress: bool = True,
+          slim: bool = False) -> dict:
     """Train in place; saves `out_path` every `save_every` steps and at the end. Returns the final train state.
 
+    slim: `out_path` holds inference weights only and the training state goes beside it (checkpoint.py).
     `resume_state` is the `train_state` stored in a checkpoint by this function: optimizer, step and RNG
     continue where they stopped, and dropout is seeded per step, so a resumed run equals an uninterrupted one.
     """
@@ -133,7 +149,7 @@ def train(model, dataset: MotionDataset, config: TrainConfig, out_path: str | Pa
         torch.manual_seed(config.seed * 1_000_003 + step)   # dropout draws depend on the step only: resumable
         batch = dataset.random_batch(config.batch_size, generator).to(device)
         loss, per_sample, t = training_loss(model, batch, schedule, generator, config.bf16,
-                                               config.root_weight)
+                                            config.root_weight, config.lambda_fc, config.lambda_vel)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         if config.grad_clip:
@@ -157,7 +173,7 @@ def train(model, dataset: MotionDataset, config: TrainConfig, out_path: str | Pa
             band_sum.zero_(), band_count.zero_()
         if step % config.save_every == 0 or step == config.steps:
             model.eval()
-            save_checkpoint(out_path, model, train_state=state())
+            save_checkpoint(out_path, model, train_state=state(), slim=slim)
             model.train()
     bar.close()
     model.eval()

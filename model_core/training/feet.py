@@ -1,0 +1,56 @@
+"""Foot contact and feature velocity terms of the training loss (MDM / FlowMDM's lambda_fc and lambda_vel).
+
+Foot contact: both the predicted and the training motion are decoded (normalised Babel features -> rotations
++ root translation) and put through forward kinematics; wherever a foot joint of the training motion touches
+the floor (below the evaluation's 5 cm at both ends of a frame step, corpus/quality.py), the predicted foot
+joint's velocity should be zero, so its squared speed (m/s) is the loss. Velocity: the frame-to-frame change
+of the predicted features should match the training motion's (squared error in normalised units).
+"""
+from __future__ import annotations
+
+from functools import lru_cache
+
+import torch
+from torch import Tensor
+
+from ..codecs.babel import NUM_JOINTS, motion_from_features
+from ..corpus.quality import CONTACT_HEIGHT, FOOT_JOINTS
+from ..skeleton import Skeleton, default_skeleton, forward_kinematics
+
+
+@lru_cache(maxsize=1)
+def _skeleton() -> Skeleton:
+    return default_skeleton().subset(NUM_JOINTS)
+
+
+def decoded_joints(codec, features: Tensor) -> Tensor:
+    """Normalised Babel features [B, T, 135] -> joints [B, T, 22, 3] (differentiable)."""
+    if getattr(codec, "kind", None) != "babel":
+        raise ValueError(f"the foot contact loss decodes Babel 135-D features; this model's codec is "
+                         f"{getattr(codec, 'kind', type(codec).__name__)!r} (train it with --lambda-fc 0)")
+    rotations, translation = motion_from_features(codec.denormalize(features.float()))
+    return forward_kinematics(_skeleton(), rotations, translation)  # rest joints follow the features' device
+
+
+def contact_mask(target_joints: Tensor, valid: Tensor, height: float = CONTACT_HEIGHT) -> Tensor:
+    """[B, T-1, 4] bool: a foot joint of the training motion is on the floor over a frame step."""
+    low = target_joints[..., FOOT_JOINTS, 2] < height                       # [B, T, 4]
+    both = (valid[:, 1:] & valid[:, :-1])[..., None]
+    return low[:, 1:] & low[:, :-1] & both
+
+
+def foot_contact_loss(codec, predicted: Tensor, target: Tensor, valid: Tensor, fps: float) -> Tensor:
+    """[B] mean squared speed (m/s)^2 of the predicted foot joints where the training feet are planted."""
+    with torch.no_grad():
+        mask = contact_mask(decoded_joints(codec, target), valid)
+    feet = decoded_joints(codec, predicted)[..., FOOT_JOINTS, :]               # [B, T, 4, 3]
+    speed2 = ((feet[:, 1:] - feet[:, :-1]) * fps).pow(2).sum(dim=-1)          # [B, T-1, 4]
+    weights = mask.to(speed2.dtype)
+    return (speed2 * weights).sum(dim=(1, 2)) / weights.sum(dim=(1, 2)).clamp_min(1)
+
+
+def velocity_loss(predicted: Tensor, target: Tensor, valid: Tensor) -> Tensor:
+    """[B] mean squared error of frame-to-frame feature changes over valid frame steps."""
+    error = ((predicted[:, 1:] - predicted[:, :-1]) - (target[:, 1:] - target[:, :-1])).pow(2).mean(dim=-1)
+    steps = (valid[:, 1:] & valid[:, :-1]).to(error.dtype)
+    return (error * steps).sum(dim=1) / steps.sum(dim=1).clamp_min(1)
