@@ -295,3 +295,35 @@ def test_torchvision_shim_lets_open_clip_import_and_nms_fail_cleanly():
         assert "Couldn't load custom C++ ops" in result["nms"]
     else:
         assert result["nms"] == "ran"
+
+
+def test_ngram_features_make_word_forms_share_features_and_round_trip():
+    from model_core.text.learned import char_ngrams
+
+    assert char_ngrams("walks</w>", 3, 3) == ["<wa", "wal", "alk", "lks", "ks>"]
+    config = LearnedTextConfig(dim=32, heads=2, ff_size=64, buckets=256, ngram_buckets=4096)
+    encoder = LearnedTextEncoder(config).eval()
+    rows = encoder.ngram_rows(["walking", "walks", "kick"])  # [3, L, G]: token 1 is the word after <start>
+    walking, walks, kick = (set(rows[i, 1][rows[i, 1] > 0].tolist()) for i in range(3))
+    assert len(walking & walks) >= 3 and not walking & kick
+    # with no n-grams the first demo model's layout is unchanged: old checkpoints still load
+    assert "ngram_embedding.weight" not in LearnedTextEncoder(LearnedTextConfig(dim=32, heads=2, ff_size=64)).state_dict()
+    encoder.vocabulary = ("walk", "walks")
+    spec = text_encoder_spec(encoder)
+    again = build_text_encoder(spec)
+    assert again.vocabulary == ("walk", "walks") and again.config == config
+    torch.testing.assert_close(again.encode(["walks slowly"]), encoder.encode(["walks slowly"]))
+    with pytest.raises(ValueError, match="ngram"):
+        LearnedTextConfig.from_dict({"ngram_buckets": -1})
+
+
+def test_token_dropout_keeps_the_ngram_features_in_training():
+    torch.manual_seed(0)
+    config = LearnedTextConfig(dim=32, heads=2, ff_size=64, buckets=256, ngram_buckets=512, token_dropout=1.0,
+                               dropout=0.0)
+    encoder = LearnedTextEncoder(config)
+    encoder.train()
+    features = encoder(["walking forward"])
+    features.sum().backward()
+    assert encoder.token_embedding.weight.grad.abs().sum() == 0  # every id row dropped
+    assert encoder.ngram_embedding.weight.grad.abs().sum() > 0

@@ -49,7 +49,8 @@ FIXED: dict[str, list[str]] = {
     "stand still": ["stand still", "a person stands still", "standing", "someone stands in place", "idle", "stand"],
 }
 
-# Slots a complement may name: {fwd}, {back}, {side} (the action's own side word), {poss}, {place}.
+# Slots a complement may name: {fwd}, {back}, {side} / {bare} (the action's side, as a phrase / the bare word),
+# {poss}, {place}.
 _SLOTS = {
     "fwd": ["forward", "forwards", "ahead", "straight ahead", "straight", "in a straight line", "to the front"],
     "back": ["backward", "backwards", "back", "in reverse", "to the back", "rearward"],
@@ -72,7 +73,7 @@ _VERBS: dict[str, list[tuple[str, list[str]]]] = {
                       ("reverse", ["", "on foot"]), ("walk", ["{back} slowly"])],
     "turn left": [("turn", ["{side}", "around {side}", "{side} {place}", "{side} on the spot"]),
                   ("rotate", ["{side}"]), ("spin", ["{side}", "around {side}"]), ("pivot", ["{side}"]),
-                  ("face", ["{side}", "the left"]), ("make", ["a left turn", "a turn {side}"]),
+                  ("face", ["{side}"]), ("make", ["a {bare} turn", "a turn {side}"]),
                   ("swivel", ["{side}"])],
     "side step left": [("side step", ["{side}"]), ("sidestep", ["{side}"]), ("step", ["sideways {side}"]),
                        ("shuffle", ["{side}", "sideways {side}"]), ("move", ["sideways {side}"]),
@@ -106,8 +107,7 @@ _VERBS: dict[str, list[tuple[str, list[str]]]] = {
 }
 for _left, _right in (("turn left", "turn right"), ("side step left", "side step right"),
                       ("wave right hand", "wave left hand")):
-    _VERBS[_right] = [(verb, [c.replace("the left", "the right") for c in complements])
-                      for verb, complements in _VERBS[_left]]
+    _VERBS[_right] = _VERBS[_left]  # the {side} / {bare} slots say which side
 _SIDE_OF = {"turn left": "left", "turn right": "right", "side step left": "left", "side step right": "right",
             "wave right hand": "right", "wave left hand": "left"}
 
@@ -171,9 +171,9 @@ def _complement(rng: np.random.Generator, template: str, action: str) -> str:
 
     def fill(match: re.Match) -> str:
         slot = match.group(1)
+        if slot == "bare" or (slot == "side" and ("hand" in template or "arm" in template)):
+            return side
         if slot == "side":
-            if "hand" in template or "arm" in template:
-                return side
             return _pick(rng, _SIDES[side])
         return _pick(rng, _SLOTS[slot])
 

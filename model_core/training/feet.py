@@ -1,9 +1,11 @@
 """Foot contact and feature velocity terms of the training loss (MDM / FlowMDM's lambda_fc and lambda_vel).
 
 Foot contact: both the predicted and the training motion are decoded (normalised Babel features -> rotations
-+ root translation) and put through forward kinematics; wherever a foot joint of the training motion touches
-the floor (below the evaluation's 5 cm at both ends of a frame step, corpus/quality.py), the predicted foot
-joint's velocity should be zero, so its squared speed (m/s) is the loss. Velocity: the frame-to-frame change
++ root translation) and put through forward kinematics; wherever a foot joint of the training motion is
+planted (below the evaluation's 5 cm at both ends of a frame step, corpus/quality.py, and moving less than
+0.1 m/s, as MDM's velocity threshold), the predicted foot joint should not slide: its squared horizontal
+speed (m/s)^2 is the loss. Horizontal, because that is what skating is (the evaluation's measure) and a
+rolling foot rises a little while still below 5 cm in the corpus itself. Velocity: the frame-to-frame change
 of the predicted features should match the training motion's (squared error in normalised units).
 """
 from __future__ import annotations
@@ -16,6 +18,8 @@ from torch import Tensor
 from ..codecs.babel import NUM_JOINTS, motion_from_features
 from ..corpus.quality import CONTACT_HEIGHT, FOOT_JOINTS
 from ..skeleton import Skeleton, default_skeleton, forward_kinematics
+
+PLANTED_SPEED = 0.1  # m/s: a training foot joint moving faster than this is not planted
 
 
 @lru_cache(maxsize=1)
@@ -32,18 +36,25 @@ def decoded_joints(codec, features: Tensor) -> Tensor:
     return forward_kinematics(_skeleton(), rotations, translation)  # rest joints follow the features' device
 
 
-def contact_mask(target_joints: Tensor, valid: Tensor, height: float = CONTACT_HEIGHT) -> Tensor:
-    """[B, T-1, 4] bool: a foot joint of the training motion is on the floor over a frame step."""
+def horizontal_speed(joints: Tensor, fps: float) -> Tensor:
+    """[B, T-1, 4] horizontal speed (m/s) of the foot joints over each frame step."""
+    feet = joints[..., FOOT_JOINTS, :2]
+    return (feet[:, 1:] - feet[:, :-1]).norm(dim=-1) * fps
+
+
+def contact_mask(target_joints: Tensor, valid: Tensor, fps: float, height: float = CONTACT_HEIGHT,
+                 speed: float = PLANTED_SPEED) -> Tensor:
+    """[B, T-1, 4] bool: a foot joint of the training motion is planted over a frame step."""
     low = target_joints[..., FOOT_JOINTS, 2] < height                       # [B, T, 4]
     both = (valid[:, 1:] & valid[:, :-1])[..., None]
-    return low[:, 1:] & low[:, :-1] & both
+    return low[:, 1:] & low[:, :-1] & both & (horizontal_speed(target_joints, fps) < speed)
 
 
 def foot_contact_loss(codec, predicted: Tensor, target: Tensor, valid: Tensor, fps: float) -> Tensor:
-    """[B] mean squared speed (m/s)^2 of the predicted foot joints where the training feet are planted."""
+    """[B] mean squared horizontal speed (m/s)^2 of the predicted foot joints where the training feet are planted."""
     with torch.no_grad():
-        mask = contact_mask(decoded_joints(codec, target), valid)
-    feet = decoded_joints(codec, predicted)[..., FOOT_JOINTS, :]               # [B, T, 4, 3]
+        mask = contact_mask(decoded_joints(codec, target), valid, fps)
+    feet = decoded_joints(codec, predicted)[..., FOOT_JOINTS, :2]              # [B, T, 4, 2]
     speed2 = ((feet[:, 1:] - feet[:, :-1]) * fps).pow(2).sum(dim=-1)          # [B, T-1, 4]
     weights = mask.to(speed2.dtype)
     return (speed2 * weights).sum(dim=(1, 2)) / weights.sum(dim=(1, 2)).clamp_min(1)
