@@ -19,6 +19,7 @@ _EXPORTS = {
     "EditError": "editing", "validate_path": "paths",
     "read_timeline": "timeline", "write_timeline": "timeline", "load_timeline": "timeline",
     "FlowMDMConfig": "config", "FlowMDM": "denoiser",
+    "unknown_words": "vocabulary", "known_actions": "vocabulary", "model_vocabulary": "vocabulary",
 }
 
 __all__ = sorted(_EXPORTS)
