@@ -20,7 +20,7 @@ import torch
 from .checkpoint import load_model
 from .demo import DEMO_CHECKPOINT
 from .evaluation.editing import editing_table, evaluate_editing, evaluate_paths
-from .evaluation.language import PARAPHRASES, language_report
+from .evaluation.language import PARAPHRASES, language_report, load_paraphrases
 from .evaluation.reference import build_reference
 from .evaluation.run import confusion_lines, evaluate_variant, markdown_table, summary_lines, variants
 from .evaluation.scenarios import held_out_compositions
@@ -106,6 +106,11 @@ def main(argv: list[str] | None = None) -> int:
     if not args.checkpoint.is_file():
         raise SystemExit(f"checkpoint not found: {args.checkpoint} (train one with `python -m model_core.training "
                          f"--preset demo --out {args.checkpoint}` or pass --checkpoint)")
+    if args.paraphrases is not None:
+        try:  # a bad file fails before minutes of building the reference
+            load_paraphrases(args.paraphrases)
+        except (FileNotFoundError, ValueError) as error:
+            raise SystemExit(f"error: {error}") from None
     torch.set_num_threads(args.threads)
     started = time.perf_counter()
     model = load_model(args.checkpoint, device=args.device)
@@ -113,11 +118,8 @@ def main(argv: list[str] | None = None) -> int:
     reference = build_reference(per_action=per_action, held_out_per_action=3 if args.quick else 10,
                                 sequences=20 if args.quick else 150)
     if args.paraphrases is not None:
-        try:
-            report = language_report(model, reference, steps_list, args.paraphrases, seed=args.seed,
-                                     device=args.device, precision=args.precision, progress=say)
-        except (FileNotFoundError, ValueError) as error:
-            raise SystemExit(f"error: {error}") from None
+        report = language_report(model, reference, steps_list, args.paraphrases, seed=args.seed,
+                                 device=args.device, precision=args.precision, progress=say)
         print(report)
         if args.markdown:
             args.markdown.write_text(report + "\n")

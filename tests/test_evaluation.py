@@ -95,3 +95,27 @@ def test_evaluate_demo_runs_end_to_end_on_a_tiny_model(tiny_checkpoint, tmp_path
 def test_evaluate_demo_names_a_missing_checkpoint(tmp_path):
     with pytest.raises(SystemExit, match="checkpoint not found"):
         evaluate_demo.main(["--checkpoint", str(tmp_path / "absent.pt"), "--quick"])
+
+
+def test_evaluate_demo_scores_paraphrases_and_the_action_names(tiny_checkpoint, tmp_path, capsys):
+    phrases = tmp_path / "few.json"
+    phrases.write_text('{"paraphrases": {"run": ["go for a quick run", "sprinting"], "squat": ["crouch low"]}}')
+    report = tmp_path / "language.md"
+    assert evaluate_demo.main(["--checkpoint", str(tiny_checkpoint), "--quick", "--steps", "2", "--library-clips",
+                               "5", "--precision", "fp32", "--paraphrases", str(phrases),
+                               "--markdown", str(report)]) == 0
+    printed = capsys.readouterr().out
+    assert printed.strip() == report.read_text().strip()
+    assert "- held-out paraphrases (few.json): " in printed and "/3)" in printed
+    assert "- the corpus' own action names: " in printed and "/15)" in printed
+    names = [line.split("|")[1].strip() for line in printed.splitlines()
+             if line.startswith("| ") and line.split("|")[1].strip() in ACTIONS and line.count("|") == 4
+             and line.split("|")[3].strip() in ("ok", "miss")]
+    assert names == list(ACTIONS)  # one row per action name, in the corpus order
+    assert "| run | " in printed and "| squat | " in printed  # per-action rows of the paraphrases
+
+
+def test_evaluate_demo_names_a_missing_paraphrase_file(tiny_checkpoint, tmp_path):
+    with pytest.raises(SystemExit, match="paraphrase set not found"):
+        evaluate_demo.main(["--checkpoint", str(tiny_checkpoint), "--quick", "--steps", "2",
+                            "--paraphrases", str(tmp_path / "absent.json")])
