@@ -2,6 +2,8 @@
 active take, locked)."""
 import bpy
 
+from .vocabulary import draw_strip_hint
+
 
 class FLOWMDM_UL_strips(bpy.types.UIList):
     def draw_item(self, context, layout, data, item, icon, active_data, active_property, index=0, flt_flag=0):
@@ -14,6 +16,7 @@ class FLOWMDM_UL_strips(bpy.types.UIList):
         row.prop(item, "text", text="", emboss=False, icon='SEQ_STRIP_META')
         if changed:
             row.label(text="", icon='FILE_REFRESH')  # changed since the active take: Generate offers to redo it
+        draw_strip_hint(row, context, item, index)
         sub = row.row(align=True)
         sub.ui_units_x = 6
         sub.prop(item, "start", text="")
