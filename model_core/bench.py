@@ -1,9 +1,10 @@
-"""`python -m model_core.bench [--quick]`: speed and memory of the sampler on the two demo timelines.
+"""`python -m model_core.bench [--quick] [--profile]`: speed and memory of the sampler on the two demo timelines.
 
 Full-size official configuration (latent 512, 8 layers, 4×64 heads) with random weights: speed does
 not depend on the weights. For each timeline it times guided denoising steps of both kinds
 (absolute and relative), a few of each, and extrapolates to full 1000- and 50-step chains with the
-dataset's BPE fraction. The baseline is the naive reference: full T×T masked attention and two
+dataset's BPE fraction, and prints each variant's GFLOP/s against the matmul peak measured at the same
+thread count (how far from the machine's limit it runs). The baseline is the naive reference: full T×T masked attention and two
 unbatched guidance passes per step, in fp32. Peak memory is the resident-set growth during one step.
 """
 from __future__ import annotations
@@ -24,6 +25,7 @@ import torch
 from .diffusion import chain_schedule
 from .config import FlowMDMConfig
 from .denoiser import FlowMDM
+from .fast_bf16 import prepare_bf16
 from .precision import resolve_precision
 from .bench_editing import print_editing_table
 from .guidance import guided_x0, uses_absolute
@@ -91,6 +93,37 @@ def build_demo(dataset: str, timeline: str, horizon: int) -> Demo:
     return Demo(f"{dataset} {x_t.shape[1]}", model, x_t, features, lengths, config.guidance, config.bpe_fraction)
 
 
+def guided_step_flops(config: FlowMDMConfig, frames: int, guided: bool = True) -> float:
+    """Matrix FLOPs of one guided step of the OFFICIAL architecture, counted from the config.
+
+    Per frame (2 FLOPs per multiply-add): poseEmbedding J·d + project_in d·d; per layer
+    custom_query_fn 2d·d, to_q/to_k/to_v 3·d·inner, to_out inner·d, feed-forward 2·d·ff, and
+    attention QKᵀ + AV over the 2H + 1 keys of the band, 2·(2H + 1)·inner; project_out d·d +
+    poseFinal d·J. Timestep/text embeddings (per segment), LayerNorm, softmax and other element-wise
+    work are not counted; the band is not clipped at the ends. The prepared bf16 plan folds some of
+    these products (it executes ~24 % fewer), so its GFLOP/s is official work per second.
+    """
+    d, J, inner, ff = config.latent_dim, config.feature_dim, config.attention_inner_dim, config.ff_inner_dim
+    band = 2 * config.rpe_horizon + 1
+    layer = 2 * d * d + 3 * d * inner + inner * d + 2 * d * ff + 2 * band * inner
+    per_frame = 2 * (J * d + d * d + config.layers * layer + d * d + d * J)
+    return per_frame * frames * (2 if guided else 1)
+
+
+def matmul_peak(dtype: torch.dtype, repeats: int = 5) -> float:
+    """Best GFLOP/s of large matrix products in `dtype` at the current thread count: the machine's limit."""
+    best = 0.0
+    with torch.inference_mode():
+        for m, k, n in ((2048, 2048, 2048), (4096, 1024, 2048)):
+            a, b = torch.randn(m, k).to(dtype), torch.randn(k, n).to(dtype)
+            torch.mm(a, b)
+            for _ in range(repeats):
+                start = time.perf_counter()
+                torch.mm(a, b)
+                best = max(best, 2 * m * k * n / (time.perf_counter() - start) / 1e9)
+    return best
+
+
 def naive_step(demo: Demo, t: torch.Tensor, absolute: bool) -> torch.Tensor:
     """The baseline: naive attention, conditional then unconditional forward, unbatched."""
     demo.model.attention = "naive"
@@ -100,12 +133,6 @@ def naive_step(demo: Demo, t: torch.Tensor, absolute: bool) -> torch.Tensor:
     finally:
         demo.model.attention = "efficient"
     return uncond + demo.guidance * (cond - uncond)
-
-
-def efficient_step(demo: Demo, t: torch.Tensor, absolute: bool, precision: str) -> torch.Tensor:
-    with resolve_precision(precision, "cpu").autocast():
-        x0 = guided_x0(demo.model, demo.x_t, t, demo.features, demo.lengths, demo.guidance, absolute)
-    return x0.float()
 
 
 def time_step(step, repeats: int, warmup: bool) -> tuple[float, float, torch.Tensor, int, int]:
@@ -135,52 +162,100 @@ def chain_seconds(step_seconds: dict[bool, float], steps: int, fraction: float) 
     return n_absolute * step_seconds[True] + (steps - n_absolute) * step_seconds[False]
 
 
-def variants() -> list[str]:
-    """fp32, auto, each other reduced precision not already covered by auto, and the naive baseline."""
-    auto = resolve_precision("auto", "cpu").name
-    others = [f"efficient {p}" for p in ("bf16", "fp16") if p != auto]
-    return ["efficient fp32", "efficient auto", *others, "naive fp32"]
+# variant -> (precision asked, runs on the prepared bf16 plan)
+VARIANTS = {"efficient fp32": ("fp32", False), "efficient bf16 autocast": ("bf16", False),
+            "efficient bf16 prepared": ("bf16", True), "naive fp32": ("fp32", False)}
 
 
 def variant_step(demo: Demo, variant: str, t: torch.Tensor, absolute: bool) -> torch.Tensor:
-    kind, precision = variant.split()
-    return naive_step(demo, t, absolute) if kind == "naive" else efficient_step(demo, t, absolute, precision)
+    precision, prepared = VARIANTS[variant]
+    plan = prepare_bf16(demo.model)
+    with contextlib.ExitStack() as stack:
+        if not prepared:
+            stack.enter_context(plan.suspended())
+        if variant.startswith("naive"):
+            return naive_step(demo, t, absolute)
+        with resolve_precision(precision, "cpu").context_for(demo.model)():
+            x0 = guided_x0(demo.model, demo.x_t, t, demo.features, demo.lengths, demo.guidance, absolute)
+    return x0.float()
 
 
-def measure(demo: Demo, variant: str, repeats: int) -> dict:
-    """Step seconds, outputs and peak RSS growth for an absolute (t=900) and a relative (t=500) step.
+def measure_interleaved(demo: Demo, variants: list[str], repeats: int) -> dict:
+    """Fastest wall / CPU seconds per (variant, kind), the efficient variants timed in turn, round after round.
 
-    The naive baseline on long timelines (tens of seconds per step) is timed once.
+    Interleaving keeps a drifting machine load (shared machines) from favouring one variant. One
+    untimed warm-up round first; the naive baseline (seconds to tens of seconds a step) is timed
+    once per kind, after the others.
     """
-    if variant.startswith("naive") and demo.frames > NAIVE_TIMED_ONCE_ABOVE:
-        repeats = 1
-    seconds, cpu_seconds, outputs, growth, peak = {}, {}, {}, 0, 0
-    for absolute in (True, False):
-        t = torch.tensor([900 if absolute else 500])
-        seconds[absolute], cpu_seconds[absolute], outputs[absolute], mem, top = time_step(
-            lambda: variant_step(demo, variant, t, absolute), repeats, warmup=not variant.startswith("naive"))
-        growth, peak = max(growth, mem), max(peak, top)
-    return dict(seconds=seconds, cpu_seconds=cpu_seconds, outputs=outputs, growth=growth, peak=peak)
+    results = {v: dict(seconds={}, cpu_seconds={}, outputs={}, growth=0, peak=0) for v in variants}
+    kinds = ((True, torch.tensor([900])), (False, torch.tensor([500])))
+
+    def run(variant: str, absolute: bool, t: torch.Tensor) -> None:
+        wall, cpu, out, growth, peak = time_step(lambda: variant_step(demo, variant, t, absolute), 1, warmup=False)
+        result = results[variant]
+        result["seconds"][absolute] = min(result["seconds"].get(absolute, wall), wall)
+        result["cpu_seconds"][absolute] = min(result["cpu_seconds"].get(absolute, cpu), cpu)
+        result["outputs"][absolute] = out
+        result["growth"], result["peak"] = max(result["growth"], growth), max(result["peak"], peak)
+
+    efficient = [v for v in variants if not v.startswith("naive")]
+    with torch.inference_mode():
+        for variant in efficient:
+            for absolute, t in kinds:
+                variant_step(demo, variant, t, absolute)                          # warm-up round
+    for _ in range(repeats):
+        for variant in efficient:
+            for absolute, t in kinds:
+                run(variant, absolute, t)
+    for variant in variants:
+        if variant.startswith("naive"):
+            for absolute, t in kinds:
+                run(variant, absolute, t)
+    return results
 
 
-def print_speed_table(demo: Demo, repeats: int) -> None:
-    results = {variant: measure(demo, variant, repeats) for variant in variants()}
+def print_speed_table(demo: Demo, repeats: int, peaks: dict[str, float]) -> None:
+    results = measure_interleaved(demo, list(VARIANTS), repeats)
     reference = results["efficient fp32"]["outputs"]
     baseline = results["naive fp32"]
+    flops = guided_step_flops(demo.model.config, demo.frames)
+    auto = resolve_precision("auto", "cpu").name
     for variant, result in results.items():
         deviation = max(float((result["outputs"][a] - reference[a]).abs().max()) for a in (True, False))
-        label = variant.replace("auto", f"auto={resolve_precision('auto', 'cpu').name}")
-        row = f"{demo.name:<13}{label:<20}{result['seconds'][True]:>9.3f}{result['seconds'][False]:>9.3f}"
-        for steps, width in ((1000, 11), (50, 10)):
-            total = chain_seconds(result["seconds"], steps, demo.bpe_fraction)
-            row += f"{total / steps:>{width}.3f}{demo.frames / total:>10.2f}"
+        label = variant + (" =auto" if (auto == "bf16") == variant.endswith("prepared") and
+                           not variant.startswith("naive") and (auto == "bf16" or variant == "efficient fp32") else "")
+        row = f"{demo.name:<13}{label:<30}{result['seconds'][True]:>8.3f}{result['seconds'][False]:>8.3f}"
+        chain = {steps: chain_seconds(result["seconds"], steps, demo.bpe_fraction) / steps for steps in (1000, 50)}
+        row += f"{chain[1000]:>10.3f}{chain[50]:>9.3f}{demo.frames / (chain[50] * 50):>9.2f}"
+        rate = flops / chain[1000] / 1e9
+        peak = peaks["bf16" if "bf16" in variant else "fp32"]
+        row += f"{rate:>8.0f}{100 * rate / peak:>6.0f}%"
         speedups = [chain_seconds(baseline[key], 1000, demo.bpe_fraction)
                     / chain_seconds(result[key], 1000, demo.bpe_fraction) for key in ("seconds", "cpu_seconds")]
         row += "".join(f"{x:>8.2f}x" for x in speedups)
-        row += f"{result['growth'] / 2**20:>9.0f}{deviation:>11.1e}"
+        row += f"{result['growth'] / 2**20:>8.0f}{deviation:>10.1e}"
         print(row, flush=True)
-    peaks = ", ".join(f"{v.split()[1]} {r['peak'] / 2**20:.0f} MB" for v, r in results.items() if v.startswith("eff"))
-    print(f"{'':<13}whole-process peak RSS during the efficient steps: {peaks}", flush=True)
+    peaks_mb = ", ".join(f"{v.split(' ', 1)[1]} {r['peak'] / 2**20:.0f} MB" for v, r in results.items()
+                         if v.startswith("eff"))
+    print(f"{'':<13}{flops / 1e9:.0f} GFLOP per guided step; whole-process peak RSS during the efficient steps: "
+          f"{peaks_mb}", flush=True)
+
+
+def print_profile(demo: Demo, top: int = 12) -> None:
+    """The profiler's op breakdown (self CPU time) of one absolute + one relative step per variant."""
+    from torch.profiler import profile
+    for variant in ("efficient fp32", "efficient bf16 autocast", "efficient bf16 prepared"):
+        with torch.inference_mode():
+            for absolute, t in ((True, 900), (False, 500)):
+                variant_step(demo, variant, torch.tensor([t]), absolute)          # warm-up
+            with profile() as prof:
+                for absolute, t in ((True, 900), (False, 500)):
+                    variant_step(demo, variant, torch.tensor([t]), absolute)
+        events = sorted(prof.key_averages(), key=lambda e: e.self_cpu_time_total, reverse=True)
+        total = sum(e.self_cpu_time_total for e in events)
+        cells = ", ".join(f"{e.key.replace('aten::', '').replace('mkldnn::', '')} {100 * e.self_cpu_time_total / total:.0f}%"
+                          for e in events[:top])
+        print(f"  {demo.name} {variant}: {cells}", flush=True)
 
 
 def print_memory_scaling(horizon: int = 100) -> None:
@@ -201,31 +276,42 @@ def print_memory_scaling(horizon: int = 100) -> None:
         print(f"  {variant:<10}" + "; ".join(cells), flush=True)
 
 
-def run(quick: bool) -> None:
+def run(quick: bool, profile: bool, humanml: bool) -> None:
     _fixed_mmap_threshold()
     repeats = 1 if quick else 3
     auto = resolve_precision("auto", "cpu").name
+    threads = torch.get_num_threads()
     print(f"FlowMDM sampler benchmark: random weights, official full-size config (latent 512, 8 layers, 4x64 "
-          f"heads); {platform.machine()} CPU, {torch.get_num_threads()} torch threads, torch {torch.__version__}, "
+          f"heads); {platform.machine()} CPU, {threads} torch threads, torch {torch.__version__}, "
           f"auto precision = {auto}")
     print(f"Load average before the run: {open('/proc/loadavg').read().split()[0]} (timings are wall clock).")
-    print(f"Each row times {repeats} guided step(s) of each kind, keeping the fastest (APE = absolute step "
-          f"with the segment mask, t=900; RPE = relative step, t=500), and EXTRAPOLATES to whole chains "
-          f"with the dataset's BPE fraction (1000 steps: official; 50 steps: respaced). The naive baseline "
-          f"is timed once on timelines over {NAIVE_TIMED_ONCE_ABOVE} frames.")
+    peaks = {"fp32": matmul_peak(torch.float32), "bf16": matmul_peak(torch.bfloat16)}
+    print(f"Measured matmul peak now, {threads} threads (best large torch.mm): fp32 {peaks['fp32']:.0f} GFLOP/s, "
+          f"bf16 {peaks['bf16']:.0f} GFLOP/s.")
+    print(f"The efficient variants are timed in turn, {repeats} round(s) after a warm-up round, keeping each one's "
+          f"fastest step of each kind (APE = absolute step with the segment mask, t=900; RPE = relative step, "
+          f"t=500); chains are EXTRAPOLATED with the dataset's BPE fraction (1000 steps: official; 50: respaced). "
+          f"The naive baseline is timed once per kind.")
     print("naive = full TxT masked attention + two unbatched guidance passes (fp32), the baseline; efficient = "
-          "banded attention + one batched guidance pass.\n")
-    header = (f"{'timeline':<13}{'variant':<20}{'APE s':>9}{'RPE s':>9}{'1000:s/st':>11}{'frames/s':>10}"
-              f"{'50:s/st':>10}{'frames/s':>10}{'speedup':>9}{'cpu-sp.':>9}{'peak MB':>9}{'max|dx0|':>11}")
+          "banded attention + one batched guidance pass; bf16 autocast = torch.autocast around the fp32 model; "
+          "bf16 prepared = load_model(precision='bf16'), weights cast and folded once (fast_bf16.py).\n")
+    header = (f"{'timeline':<13}{'variant':<30}{'APE s':>8}{'RPE s':>8}{'1000:s/st':>10}{'50:s/st':>9}"
+              f"{'fr/s@50':>9}{'GFLOP/s':>8}{'peak':>7}{'speedup':>9}{'cpu-sp.':>9}{'peak MB':>8}{'max|dx0|':>10}")
     print(header)
     print("-" * len(header))
-    for dataset, timeline, horizon in DEMOS:
-        print_speed_table(build_demo(dataset, timeline, horizon), repeats)
-    print("frames/s = frames of finished motion per second of the whole chain; speedup = naive chain time / "
-          "variant chain time (1000 steps, wall clock); cpu-sp. = the same in process CPU time; peak MB = peak RSS growth during one step; max|dx0| = largest "
-          "deviation of the guided x0 from efficient fp32.")
-    print_memory_scaling()
-    print_editing_table()
+    for dataset, timeline, horizon in DEMOS if humanml else DEMOS[:1]:
+        demo = build_demo(dataset, timeline, horizon)
+        print_speed_table(demo, repeats, peaks)
+        if profile:
+            print_profile(demo)
+    print("fr/s@50 = frames of finished motion per second of a 50-step chain; GFLOP/s = the official "
+          "architecture's matrix FLOPs (guided_step_flops) per second of a 1000-step chain, peak = that over the "
+          "measured matmul peak of the variant's dtype; speedup = naive chain time / variant chain time (1000 "
+          "steps, wall clock); cpu-sp. = the same in process CPU time; peak MB = peak RSS growth during one step; "
+          "max|dx0| = largest deviation of the guided x0 from efficient fp32.")
+    if humanml:
+        print_memory_scaling()
+        print_editing_table()
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -233,13 +319,16 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--quick", action="store_true", help="one timed step per kind instead of three")
     parser.add_argument("--threads", type=int, help="torch threads (default: torch's choice)")
     parser.add_argument("--editing", action="store_true", help="only the editing table (regenerate one strip)")
+    parser.add_argument("--profile", action="store_true", help="also print the profiler's op breakdown per variant")
+    parser.add_argument("--babel-only", action="store_true",
+                        help="only the 1780-frame Babel timeline (no HumanML3D, memory or editing tables)")
     args = parser.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
     if args.editing:
         print_editing_table()
     else:
-        run(args.quick)
+        run(args.quick, args.profile, humanml=not args.babel_only)
 
 
 if __name__ == "__main__":

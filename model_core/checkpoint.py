@@ -18,6 +18,7 @@ import torch
 
 from .config import FlowMDMConfig
 from .denoiser import FlowMDM
+from .fast_bf16 import prepare_for_precision
 from .positional import Rotary, timestep_table
 
 FORMAT = "flowmdm-blender/1"
@@ -44,9 +45,14 @@ class Checkpoint:
 
 
 def load_model(path: str | os.PathLike, clip_path: str | os.PathLike | None = None,
-               device: str | torch.device = "cpu") -> FlowMDM:
-    """The model (eval mode, on `device`) with `text_encoder` and `codec` attached."""
-    return load_checkpoint(path, clip_path, device).model
+               device: str | torch.device = "cpu", precision: str = "fp32") -> FlowMDM:
+    """The model (eval mode, on `device`) with `text_encoder` and `codec` attached.
+
+    precision "bf16" (or "auto" on a CPU with native bf16) prepares it for bf16 once (fast_bf16.py).
+    """
+    model = load_checkpoint(path, clip_path, device).model
+    prepare_for_precision(model, precision, device)
+    return model
 
 
 def load_checkpoint(path: str | os.PathLike, clip_path: str | os.PathLike | None = None,

@@ -101,7 +101,7 @@ def run_compose(args: argparse.Namespace) -> None:
 
     device = resolve_device(args.device)
     checkpoint = args.checkpoint if args.checkpoint is not None else default_checkpoint()
-    model = load_model(checkpoint, clip_path=args.clip, device=str(device))
+    model = load_model(checkpoint, clip_path=args.clip, device=str(device), precision=args.precision)
     segments = _model_frames(timeline.segments, timeline.fps, model.config.fps)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     options = dict(steps=args.steps, guidance=args.guidance, bpe_fraction=args.bpe_fraction, seed=args.seed,

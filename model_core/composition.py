@@ -199,7 +199,7 @@ def denoise_frames(model, options: SamplingOptions, text_features: torch.Tensor,
     schedule = chain_schedule(options.steps, options.sampler, config.diffusion_steps)
     x_T = torch.randn((1, sum(lengths), config.feature_dim), generator=generator).to(device)
     denoise = GuidedDenoiser(model, text_features, torch.tensor([lengths], device=device), options.guidance,
-                             options.bpe_fraction, schedule.num_timesteps, options.precision.autocast)
+                             options.bpe_fraction, schedule.num_timesteps, options.precision.context_for(model))
     if known is not None:
         known, weight = known.to(device)[None], weight.to(device)[None]
         alphas = diffusion.official_schedule(config.diffusion_steps, config.diffusion_steps).alphas_cumprod \

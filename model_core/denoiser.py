@@ -161,9 +161,10 @@ class FlowMDM(nn.Module):
         self.attention = attention
         self.text_encoder = None      # object with encode(texts) -> [N, clip_dim]; set by load_model
         self.codec = None             # BabelCodec | HumanMLCodec; set by load_model
+        self.bf16_plan = None         # fast_bf16.Bf16Plan once prepared (load_model(precision="bf16"))
 
     def __setattr__(self, name: str, value) -> None:
-        if name in ("text_encoder", "codec"):
+        if name in ("text_encoder", "codec", "bf16_plan"):
             # attachments, not submodules: they stay out of state_dict(), .to() and .parameters()
             object.__setattr__(self, name, value)
             return
@@ -180,6 +181,8 @@ class FlowMDM(nn.Module):
         device = x_t.device
         t, lengths, text_features = t.to(device), lengths.to(device), text_features.to(device, x_t.dtype)
         relative = relative.to(device=device, dtype=torch.bool)
+        if self.bf16_plan is not None and self.bf16_plan.active and not self.training:
+            return self.bf16_plan(x_t, t, text_features, lengths, relative)
         segment, position, valid = segment_layout(lengths, T)
 
         text = self.embed_text(text_features)                                    # [B, S, d]

@@ -103,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
                          f"--preset demo --out {args.checkpoint}` or pass --checkpoint)")
     torch.set_num_threads(args.threads)
     started = time.perf_counter()
-    model = load_model(args.checkpoint, device=args.device)
+    model = load_model(args.checkpoint, device=args.device, precision=args.precision)
     say("building the real-clip reference ...")
     reference = build_reference(per_action=per_action, held_out_per_action=3 if args.quick else 10,
                                 sequences=20 if args.quick else 150)

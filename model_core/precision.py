@@ -1,15 +1,19 @@
 """Numeric precision for the network calls: fp32, or bf16/fp16 autocast where the hardware has it.
 
-"auto" picks bf16 autocast on CPUs with native bf16 matrix units (AMX / AVX512-BF16), where it is
-several times faster than fp32; fp16 on CUDA (its tensor cores' native type); fp32 anywhere else.
+"auto" picks bf16 on CPUs with native bf16 matrix units (AMX / AVX512-BF16), where it is several
+times faster than fp32; fp16 on CUDA (its tensor cores' native type); fp32 anywhere else.
 The diffusion chain itself always stays in fp32; only the network runs in reduced precision.
+
+A model prepared for bf16 (`load_model(path, precision="bf16")`, fast_bf16.py) runs bf16 by itself:
+`Precision.context_for(model)` then wraps its calls in nothing (no autocast again), and asking it
+for fp32 (or fp16) switches it to its plain forward for those calls.
 """
 from __future__ import annotations
 
 import contextlib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import ContextManager
+from typing import Callable, ContextManager
 
 import torch
 
@@ -40,6 +44,20 @@ class Precision:
         if self.name == "fp32":
             return contextlib.nullcontext()
         return torch.autocast(self.device_type, dtype=_DTYPES[self.name])
+
+    def context_for(self, model) -> Callable[[], ContextManager]:
+        """What wraps each network call of `model`: autocast, or nothing for a model prepared in bf16."""
+        plan = getattr(model, "bf16_plan", None)
+        if plan is None or not plan.active:
+            return self.autocast
+        if self.name == "bf16":
+            return contextlib.nullcontext                    # weights cast once at load: no per-call casts
+
+        @contextlib.contextmanager
+        def plain():                                         # fp32 / fp16 asked of a bf16-prepared model
+            with plan.suspended(), self.autocast():
+                yield
+        return plain
 
 
 def resolve_precision(name: str, device: torch.device | str, cpuinfo: str | None = None) -> Precision:

@@ -3,6 +3,7 @@ import pytest
 import torch
 
 from model_core.attention import PAD_GROUP, banded_attention, naive_attention
+from model_core.fast_bf16 import prepare_bf16
 from model_factory import tiny_model
 
 torch.set_num_threads(1)
@@ -70,11 +71,20 @@ def test_model_efficient_equals_naive(absolute):
     assert torch.allclose(fast, reference, atol=1e-5, rtol=0)
 
 
-@pytest.mark.parametrize("attention", ["efficient", "naive"])
+def model_with(attention: str):
+    """The tiny model with the named attention; "prepared" = the bf16 plan (its own banded attention)."""
+    model = tiny_model()
+    if attention == "prepared":
+        prepare_bf16(model)
+    else:
+        model.attention = attention
+    return model
+
+
+@pytest.mark.parametrize("attention", ["efficient", "naive", "prepared"])
 def test_absolute_step_isolates_segments(attention):
     """APE step: changing other segments' motion and text leaves a segment's prediction unchanged."""
-    model = tiny_model()
-    model.attention = attention
+    model = model_with(attention)
     x, t, text, lengths = composition([12, 10, 14])
     x2, text2 = x.clone(), text.clone()
     x2[:, :12] += torch.randn(1, 12, 135)         # segment 0
@@ -92,11 +102,10 @@ def test_absolute_step_isolates_segments(attention):
     assert (rel[:, 12:22] - rel2[:, 12:22]).abs().max() > 1e-4
 
 
-@pytest.mark.parametrize("attention", ["efficient", "naive"])
+@pytest.mark.parametrize("attention", ["efficient", "naive", "prepared"])
 def test_relative_step_receptive_field(attention):
     """RPE step: each attention layer reaches H frames, so frames farther than layers * H are untouched."""
-    model = tiny_model()
-    model.attention = attention
+    model = model_with(attention)
     H, layers = model.config.rpe_horizon, model.config.layers
     reach = layers * H                               # 16 frames for the tiny model
     x, t, text, lengths = composition([25, 30, 25])  # 80 frames, one perturbed frame at 20

@@ -1,4 +1,5 @@
 """FlowMDM denoiser: official key layout, positional conventions, segment semantics, input validation."""
+import contextlib
 import math
 
 import pytest
@@ -6,8 +7,10 @@ import torch
 
 from model_core.config import FlowMDMConfig
 from model_core.denoiser import FlowMDM
+from model_core.fast_bf16 import prepare_bf16
 from model_core.positional import AbsoluteSinusoid, Rotary, apply_rotary, timestep_table
-from model_factory import tiny_config, tiny_model
+from model_core.precision import resolve_precision
+from model_factory import random_model, tiny_config, tiny_model
 
 torch.set_num_threads(1)
 
@@ -245,3 +248,114 @@ def test_tiny_config_is_small_but_keeps_the_structure():
     cfg = tiny_config()
     assert cfg.feature_dim == 135 and cfg.attention_inner_dim != cfg.latent_dim
     assert cfg.rotary_dim < cfg.dim_head
+
+
+# ---- bf16 prepared once (fast_bf16.py) -----------------------------------------------------------------
+def official_shaped_model(seed: int = 0) -> FlowMDM:
+    """The official layout at a small width: 4 heads x 64 (inner 256 != latent), rotary on 32 of 64 channels."""
+    return random_model(FlowMDMConfig(dataset="babel", latent_dim=128, layers=3, num_heads=4, dim_head=64,
+                                      ff_size=256, rpe_horizon=20), seed)
+
+
+def guided_batch(lengths, seed=0, t=500):
+    """cond + uncond in one batch, as a guided step sends them."""
+    x, _, text, lens = inputs(lengths, seed=seed)
+    return (torch.cat([x, x]), torch.full((2,), t), torch.cat([text, torch.zeros_like(text)]), torch.cat([lens, lens]))
+
+
+@pytest.mark.parametrize("absolute", [True, False])
+def test_prepared_bf16_stays_close_to_fp32(absolute):
+    """The folded bf16 plan answers what fp32 answers, as closely as bf16 autocast does (random weights)."""
+    model = official_shaped_model()
+    x, t, text, lengths = guided_batch([37, 50, 13, 41])
+    with torch.no_grad():
+        reference = model.predict_x0(x, t, text, lengths, absolute)
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            autocast = model.predict_x0(x, t, text, lengths, absolute)
+        prepare_bf16(model)
+        prepared = model.predict_x0(x, t, text, lengths, absolute)
+    assert prepared.dtype == torch.float32 and x.dtype == torch.float32
+    error, autocast_error = (prepared - reference).abs(), (autocast - reference).abs()
+    scale = reference.abs().max()
+    # stated tolerance: max deviation within 2 % of the output's range, mean within 0.2 %, and no more
+    # than twice autocast's own deviation (bf16 keeps 8 significant bits)
+    assert error.max() < 0.02 * scale and error.mean() < 0.002 * scale
+    assert error.max() < 2 * autocast_error.max() and error.mean() < 2 * autocast_error.mean()
+
+
+def test_prepared_bf16_handles_padding_and_mixed_steps():
+    """forward_train's padded, mixed absolute/relative batches (eval mode) take the plan too."""
+    model = official_shaped_model(seed=1)
+    x = torch.randn(2, 60, 135, generator=torch.Generator().manual_seed(3))
+    text = torch.randn(2, 3, 512, generator=torch.Generator().manual_seed(4))
+    lengths = torch.tensor([[20, 25, 15], [30, 18, 0]])              # sample 1: 12 frames of padding
+    relative = torch.tensor([False, True])
+    with torch.no_grad():
+        reference = model.forward_train(x, torch.tensor([900, 40]), text, lengths, relative)
+        prepare_bf16(model)
+        prepared = model.forward_train(x, torch.tensor([900, 40]), text, lengths, relative)
+    assert torch.equal(prepared[1, 48:], torch.zeros(12, 135))       # padding predicts 0
+    assert (prepared - reference).abs().max() < 0.02 * reference.abs().max()
+
+
+def test_prepared_model_is_never_autocast_again():
+    """Inside a prepared model's forward autocast is off: an outer fp16 autocast changes nothing."""
+    model = official_shaped_model()
+    x, t, text, lengths = guided_batch([30, 20])
+    prepare_bf16(model)
+    with torch.no_grad():
+        plain = model.predict_x0(x, t, text, lengths, absolute=False)
+        with torch.autocast("cpu", dtype=torch.float16):
+            wrapped = model.predict_x0(x, t, text, lengths, absolute=False)
+        with resolve_precision("bf16", "cpu").context_for(model)():
+            through_precision = model.predict_x0(x, t, text, lengths, absolute=False)
+    assert torch.equal(plain, wrapped) and torch.equal(plain, through_precision)
+    assert resolve_precision("bf16", "cpu").context_for(model) is contextlib.nullcontext
+
+
+def test_fp32_stays_available_on_a_prepared_model():
+    model = official_shaped_model()
+    x, t, text, lengths = guided_batch([30, 20])
+    with torch.no_grad():
+        reference = model.predict_x0(x, t, text, lengths, absolute=True)
+        prepare_bf16(model)
+        with resolve_precision("fp32", "cpu").context_for(model)():
+            fp32 = model.predict_x0(x, t, text, lengths, absolute=True)
+        prepared = model.predict_x0(x, t, text, lengths, absolute=True)
+    assert torch.equal(fp32, reference)                               # the plain fp32 forward, bit for bit
+    assert not torch.equal(prepared, reference)                       # and outside it, bf16 again
+    assert model.bf16_plan.active
+
+
+def test_prepared_plan_follows_weight_changes():
+    """Weights changed in place (load_state_dict, an optimizer step) are cast again before the next call."""
+    model = official_shaped_model()
+    x, t, text, lengths = guided_batch([30, 20])
+    prepare_bf16(model)
+    with torch.no_grad():
+        before = model.predict_x0(x, t, text, lengths, absolute=False)
+        model.output_process.poseFinal.bias.add_(1.0)
+        after = model.predict_x0(x, t, text, lengths, absolute=False)
+    assert (after - before - 1.0).abs().max() < 0.05
+
+
+def test_load_model_prepares_bf16_once(tmp_path):
+    """load_model(precision=...) round trip: bf16 prepares the plan, fp32 does not, auto follows the CPU."""
+    from model_core.checkpoint import load_model
+    from model_core.precision import cpu_has_native_bf16
+    from model_factory import write_official_checkpoint
+    path = write_official_checkpoint(tmp_path, FlowMDMConfig.tiny())
+    plain, prepared = load_model(path), load_model(path, precision="bf16")
+    assert plain.bf16_plan is None and prepared.bf16_plan is not None
+    assert (load_model(path, precision="auto").bf16_plan is not None) == cpu_has_native_bf16()
+    state, prepared_state = plain.state_dict(), prepared.state_dict()
+    assert all(torch.equal(state[k], prepared_state[k]) and prepared_state[k].dtype == state[k].dtype
+               for k in state)                                        # fp32 weights untouched, same keys
+    x, t, text, lengths = guided_batch([12, 10])
+    with torch.no_grad():
+        reference = plain.predict_x0(x, t, text, lengths, absolute=False)
+        low = prepared.predict_x0(x, t, text, lengths, absolute=False)
+    assert low.dtype == torch.float32
+    assert (low - reference).abs().max() < 0.02 * reference.abs().max()
+    with pytest.raises(ValueError, match="precision must be one of"):
+        load_model(path, precision="int8")
