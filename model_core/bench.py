@@ -110,18 +110,24 @@ def guided_step_flops(config: FlowMDMConfig, frames: int, guided: bool = True) -
     return per_frame * frames * (2 if guided else 1)
 
 
-def matmul_peak(dtype: torch.dtype, repeats: int = 5) -> float:
-    """Best GFLOP/s of large matrix products in `dtype` at the current thread count: the machine's limit."""
-    best = 0.0
+def matmul_peak(dtype: torch.dtype, repeats: int = 5) -> tuple[float, float]:
+    """Best GFLOP/s of large matrix products in `dtype` at the current thread count: the machine's limit.
+
+    Returns (by wall clock, by process CPU time per thread); on a loaded machine the second is steadier.
+    """
+    wall_best = cpu_best = 0.0
+    threads = torch.get_num_threads()
     with torch.inference_mode():
         for m, k, n in ((2048, 2048, 2048), (4096, 1024, 2048)):
             a, b = torch.randn(m, k).to(dtype), torch.randn(k, n).to(dtype)
             torch.mm(a, b)
             for _ in range(repeats):
-                start = time.perf_counter()
+                wall, cpu = time.perf_counter(), time.process_time()
                 torch.mm(a, b)
-                best = max(best, 2 * m * k * n / (time.perf_counter() - start) / 1e9)
-    return best
+                wall, cpu = time.perf_counter() - wall, (time.process_time() - cpu) / threads
+                wall_best = max(wall_best, 2 * m * k * n / wall / 1e9)
+                cpu_best = max(cpu_best, 2 * m * k * n / max(cpu, 1e-9) / 1e9)
+    return wall_best, cpu_best
 
 
 def naive_step(demo: Demo, t: torch.Tensor, absolute: bool) -> torch.Tensor:
@@ -214,7 +220,7 @@ def measure_interleaved(demo: Demo, variants: list[str], repeats: int) -> dict:
     return results
 
 
-def print_speed_table(demo: Demo, repeats: int, peaks: dict[str, float]) -> None:
+def print_speed_table(demo: Demo, repeats: int, peaks: dict[str, tuple[float, float]]) -> None:
     results = measure_interleaved(demo, list(VARIANTS), repeats)
     reference = results["efficient fp32"]["outputs"]
     baseline = results["naive fp32"]
@@ -222,14 +228,16 @@ def print_speed_table(demo: Demo, repeats: int, peaks: dict[str, float]) -> None
     auto = resolve_precision("auto", "cpu").name
     for variant, result in results.items():
         deviation = max(float((result["outputs"][a] - reference[a]).abs().max()) for a in (True, False))
-        label = variant + (" =auto" if (auto == "bf16") == variant.endswith("prepared") and
-                           not variant.startswith("naive") and (auto == "bf16" or variant == "efficient fp32") else "")
+        label = variant + (" =auto" if variant == ("efficient bf16 prepared" if auto == "bf16" else "efficient fp32")
+                           else "")
         row = f"{demo.name:<13}{label:<30}{result['seconds'][True]:>8.3f}{result['seconds'][False]:>8.3f}"
         chain = {steps: chain_seconds(result["seconds"], steps, demo.bpe_fraction) / steps for steps in (1000, 50)}
-        row += f"{chain[1000]:>10.3f}{chain[50]:>9.3f}{demo.frames / (chain[50] * 50):>9.2f}"
+        cpu = chain_seconds(result["cpu_seconds"], 1000, demo.bpe_fraction) / 1000
+        row += f"{chain[1000]:>10.3f}{cpu:>9.3f}{chain[50]:>9.3f}{demo.frames / (chain[50] * 50):>9.2f}"
         rate = flops / chain[1000] / 1e9
-        peak = peaks["bf16" if "bf16" in variant else "fp32"]
-        row += f"{rate:>8.0f}{100 * rate / peak:>6.0f}%"
+        cpu_rate = flops / (cpu / torch.get_num_threads()) / 1e9                # per thread-second, as the peak
+        peak_wall, peak_cpu = peaks["bf16" if "bf16" in variant else "fp32"]
+        row += f"{rate:>8.0f}{100 * rate / peak_wall:>6.0f}%{100 * cpu_rate / peak_cpu:>8.0f}%"
         speedups = [chain_seconds(baseline[key], 1000, demo.bpe_fraction)
                     / chain_seconds(result[key], 1000, demo.bpe_fraction) for key in ("seconds", "cpu_seconds")]
         row += "".join(f"{x:>8.2f}x" for x in speedups)
@@ -286,8 +294,9 @@ def run(quick: bool, profile: bool, humanml: bool) -> None:
           f"auto precision = {auto}")
     print(f"Load average before the run: {open('/proc/loadavg').read().split()[0]} (timings are wall clock).")
     peaks = {"fp32": matmul_peak(torch.float32), "bf16": matmul_peak(torch.bfloat16)}
-    print(f"Measured matmul peak now, {threads} threads (best large torch.mm): fp32 {peaks['fp32']:.0f} GFLOP/s, "
-          f"bf16 {peaks['bf16']:.0f} GFLOP/s.")
+    print(f"Measured matmul peak now, {threads} threads (best large torch.mm), by wall clock / by CPU time per "
+          f"thread: fp32 {peaks['fp32'][0]:.0f} / {peaks['fp32'][1]:.0f} GFLOP/s, bf16 {peaks['bf16'][0]:.0f} / "
+          f"{peaks['bf16'][1]:.0f} GFLOP/s.")
     print(f"The efficient variants are timed in turn, {repeats} round(s) after a warm-up round, keeping each one's "
           f"fastest step of each kind (APE = absolute step with the segment mask, t=900; RPE = relative step, "
           f"t=500); chains are EXTRAPOLATED with the dataset's BPE fraction (1000 steps: official; 50: respaced). "
@@ -295,8 +304,8 @@ def run(quick: bool, profile: bool, humanml: bool) -> None:
     print("naive = full TxT masked attention + two unbatched guidance passes (fp32), the baseline; efficient = "
           "banded attention + one batched guidance pass; bf16 autocast = torch.autocast around the fp32 model; "
           "bf16 prepared = load_model(precision='bf16'), weights cast and folded once (fast_bf16.py).\n")
-    header = (f"{'timeline':<13}{'variant':<30}{'APE s':>8}{'RPE s':>8}{'1000:s/st':>10}{'50:s/st':>9}"
-              f"{'fr/s@50':>9}{'GFLOP/s':>8}{'peak':>7}{'speedup':>9}{'cpu-sp.':>9}{'peak MB':>8}{'max|dx0|':>10}")
+    header = (f"{'timeline':<13}{'variant':<30}{'APE s':>8}{'RPE s':>8}{'1000:s/st':>10}{'cpu s/st':>9}{'50:s/st':>9}"
+              f"{'fr/s@50':>9}{'GFLOP/s':>8}{'peak':>7}{'cpu-peak':>9}{'speedup':>9}{'cpu-sp.':>9}{'peak MB':>8}{'max|dx0|':>10}")
     print(header)
     print("-" * len(header))
     for dataset, timeline, horizon in DEMOS if humanml else DEMOS[:1]:
@@ -306,9 +315,11 @@ def run(quick: bool, profile: bool, humanml: bool) -> None:
             print_profile(demo)
     print("fr/s@50 = frames of finished motion per second of a 50-step chain; GFLOP/s = the official "
           "architecture's matrix FLOPs (guided_step_flops) per second of a 1000-step chain, peak = that over the "
-          "measured matmul peak of the variant's dtype; speedup = naive chain time / variant chain time (1000 "
+          "measured matmul peak of the variant's dtype (cpu-peak: the same from CPU time per thread, steadier on a "
+          "loaded machine); speedup = naive chain time / variant chain time (1000 "
           "steps, wall clock); cpu-sp. = the same in process CPU time; peak MB = peak RSS growth during one step; "
-          "max|dx0| = largest deviation of the guided x0 from efficient fp32.")
+          "max|dx0| = largest deviation of the guided x0 from efficient fp32; cpu s/st = process CPU seconds per step "
+          "(all threads; on a loaded machine the steadier figure).")
     if humanml:
         print_memory_scaling()
         print_editing_table()

@@ -12,8 +12,9 @@ mathematics as `FlowMDM.forward` (tests compare it with fp32):
   q/k/v blocks and key windows are strided views of one padded buffer (no unfold copies) fed to
   `scaled_dot_product_attention`, whose CPU flash kernel takes strided inputs;
 - rotary is applied in place to the q and k slices, in fp32 (as autocast computes it);
-- the residual stream is bf16 (as under autocast); LayerNorm and softmax accumulate in fp32 inside
-  torch's bf16 kernels; x0 returns as float32, padding 0.
+- the residual stream is bf16 (as under autocast); LayerNorm (fp32 parameters) and softmax accumulate
+  in fp32 inside torch's bf16 kernels; GELU stays exact (erf), fused into the product with oneDNN's
+  `_linear_pointwise`, as are the feed-forward's bias and residual; x0 returns as float32, padding 0.
 
 The plan keeps the fp32 parameters untouched (state_dict, training and the fp32 path stay as they
 were) and rebuilds itself when any of them changes (their version counters or storage moved).
@@ -46,6 +47,16 @@ def prepare_for_precision(model, precision: str, device) -> None:
         prepare_bf16(model)
 
 
+def _version(tensor: torch.Tensor) -> int:
+    """In-place writes bump a tensor's version; inference-mode tensors have none (they cannot change)."""
+    return -1 if tensor.is_inference() else tensor._version
+
+
+def _norm(norm: torch.nn.LayerNorm) -> tuple[torch.Tensor, torch.Tensor, float]:
+    """LayerNorm parameters kept in fp32: torch's mixed bf16-input kernel is faster and rounds them not."""
+    return norm.weight.detach().float().contiguous(), norm.bias.detach().float().contiguous(), norm.eps
+
+
 def _pair_rotary_channels(heads: int, dim_head: int, rotary_dim: int) -> torch.Tensor:
     """Row order of q/k weights that stores each head's rotary halves (a_j, b_j) as adjacent pairs.
 
@@ -67,7 +78,7 @@ class Bf16Plan:
 
     # ---- preparation -------------------------------------------------------------------------------
     def _current_stamp(self) -> list[tuple[int, int]]:
-        return [(p.data_ptr(), p._version) for p in self.model.parameters()]
+        return [(p.data_ptr(), _version(p)) for p in self.model.parameters()]
 
     def refresh(self) -> None:
         """Rebuild the bf16 weights when the fp32 parameters changed since they were last built."""
@@ -93,11 +104,11 @@ class Bf16Plan:
         self.w_out = cast(final.weight @ project_out.weight)                      # [J, d]
         self.b_out = cast(final.weight @ project_out.bias + final.bias)
         layers = encoder.attn_layers
-        self.final_norm = (cast(layers.final_norm.weight), cast(layers.final_norm.bias), layers.final_norm.eps)
+        self.final_norm = _norm(layers.final_norm)
         self.attention, self.feed_forward, query_cond, query_bias = [], [], [], []
         order = _pair_rotary_channels(cfg.num_heads, cfg.dim_head, cfg.rotary_dim).to(self.w_in.device)
         for index, block in enumerate(layers.layers):
-            norm = (cast(block.norm.weight), cast(block.norm.bias), block.norm.eps)
+            norm = _norm(block.norm)
             if index % 2 == 0:
                 att = block.sublayer
                 w_query = att.custom_query_fn.weight                              # [d, 2d]: x part | cond part
@@ -119,7 +130,6 @@ class Bf16Plan:
         self.dim_head, self.rotary_dim = cfg.dim_head, cfg.rotary_dim
         self.horizon = cfg.rpe_horizon
         self.block = max(16, min(self.horizon, 64))                               # as banded_attention
-        self.gelu = "none"                                                       # exact (erf) GELU, as nn.GELU()
         self.fused = torch.backends.mkldnn.is_available() and hasattr(torch.ops.mkldnn, "_linear_pointwise")
 
     # ---- switching -----------------------------------------------------------------------------------
@@ -180,7 +190,7 @@ class Bf16Plan:
     def _feed_forward(self, h: torch.Tensor, x: torch.Tensor, w1, b1, w2, b2) -> torch.Tensor:
         """x + Linear(GELU(Linear(h))): oneDNN fuses bias + GELU and bias + residual into the products."""
         if self.fused and h.device.type == "cpu":
-            hidden = torch.ops.mkldnn._linear_pointwise(h, w1, b1, "gelu", [], self.gelu)
+            hidden = torch.ops.mkldnn._linear_pointwise(h, w1, b1, "gelu", [], "none")  # "none": erf GELU
             return torch.ops.mkldnn._linear_pointwise.binary(hidden, x, w2, b2, "add")
         return x + F.linear(F.gelu(F.linear(h, w1, b1)), w2, b2)
 
