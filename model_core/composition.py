@@ -207,7 +207,7 @@ def denoise_frames(model, options: SamplingOptions, text_features: torch.Tensor,
     schedule = chain_schedule(options.steps, options.sampler, config.diffusion_steps)
     x_T = torch.randn((1, sum(lengths), config.feature_dim), generator=generator).to(device)
     denoise = GuidedDenoiser(model, text_features, torch.tensor([lengths], device=device), options.guidance,
-                             options.bpe_fraction, schedule.num_timesteps, options.precision.autocast)
+                             options.bpe_fraction, schedule.num_timesteps, options.precision.context_for(model))
     alphas = diffusion.official_schedule(config.diffusion_steps, config.diffusion_steps).alphas_cumprod
     for known in (keep, path):
         if known is not None:
