@@ -11,6 +11,7 @@ import time
 from .batch_editing import edit_request
 from .batch_guard import OutputTaken, log, output_locks
 from .batch_summary import base_record, skipped_record, write_summary
+from .engine import submodule
 from .engine import model_core
 
 
@@ -46,7 +47,9 @@ def run_jobs(args, jobs: list, skipped: list) -> int:
         smpl_model_path=str(args.smpl) if args.smpl else None)
     records = [skipped_record(job, args) for job in skipped]
     try:
-        model = model_cache.get_model(settings.checkpoint, settings.clip_path, model_cache.resolve_device(settings.device))
+        device = model_cache.resolve_device(settings.device)
+        precision = submodule("precision").resolve_precision(settings.precision, device).name
+        model = model_cache.get_model(settings.checkpoint, settings.clip_path, device, precision)
     except Exception as error:
         log().error(str(error))
         records += [{**base_record(job, args, "failed"), "error": str(error)} for job in jobs]

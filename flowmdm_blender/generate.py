@@ -163,14 +163,14 @@ def run_request(request: GenerationRequest, progress: Callable[[int, int], None]
     """Load (or reuse) the model and compose, regenerate or continue. Off the main thread: no bpy here."""
     settings = request.settings
     device = model_cache.resolve_device(settings.device)
-    model = model_cache.get_model(settings.checkpoint, settings.clip_path, device)
+    precision = submodule("precision").resolve_precision(settings.precision, device).name
+    model = model_cache.get_model(settings.checkpoint, settings.clip_path, device, precision)
     segments, frame_start = model_segments(request.strips, request.scene_fps, model.config.fps)
     config = model.config
     guidance = config.guidance if settings.guidance is None else settings.guidance
     if config.cond_mask_prob == 0:
         guidance = 1.0  # trained without text dropout: compose fixes it at 1, the record says so
     bpe_fraction = config.bpe_fraction if settings.bpe_fraction is None else settings.bpe_fraction
-    precision = submodule("precision").resolve_precision(settings.precision, device).name
     ordered = [request.strips[i] for i in in_time_order(request.strips)]
     options = dict(steps=settings.steps, guidance=guidance, bpe_fraction=bpe_fraction, seed=request.seed,
                    device=device, precision=precision, sampler=settings.sampler, progress=progress, cancel=cancel,

@@ -1,4 +1,4 @@
-"""One loaded model kept between takes, keyed by checkpoint, CLIP file and device.
+"""One loaded model kept between takes, keyed by checkpoint, CLIP file, device and precision.
 
 Loading a checkpoint (and CLIP) takes seconds and hundreds of MB, so takes reuse it; "Free Model"
 drops it and returns the GPU memory. Loading runs on the worker thread, hence the lock.
@@ -11,7 +11,7 @@ import sys
 import threading
 
 _lock = threading.Lock()
-_cache: dict[tuple[str, str, str], object] = {}
+_cache: dict[tuple[str, str, str, str], object] = {}
 
 
 def resolve_device(choice: str) -> str:
@@ -20,17 +20,19 @@ def resolve_device(choice: str) -> str:
     return str(submodule("composition").resolve_device(choice or "auto"))
 
 
-def get_model(checkpoint: str, clip_path: str | None, device: str):
-    """The model for these files on this device, loading it on first use."""
+def get_model(checkpoint: str, clip_path: str | None, device: str, precision: str = "fp32"):
+    """The model for these files on this device, loading it on first use; precision "bf16" (or
+    "auto" on a CPU with native bf16) prepares the network for bf16 once, at load."""
     from .engine import submodule
 
     if not checkpoint or not os.path.isfile(checkpoint):
         raise FileNotFoundError(f"Checkpoint not found: '{checkpoint}'. Choose a model file in the FlowMDM preferences (batch: --checkpoint).")
-    key = (os.path.realpath(checkpoint), os.path.realpath(clip_path) if clip_path else "", device)
+    key = (os.path.realpath(checkpoint), os.path.realpath(clip_path) if clip_path else "", device, precision)
     with _lock:
         if key not in _cache:
             _cache.clear()  # one model at a time: a second one would double the memory
-            _cache[key] = submodule("checkpoint").load_model(checkpoint, clip_path=clip_path or None, device=device)
+            _cache[key] = submodule("checkpoint").load_model(checkpoint, clip_path=clip_path or None, device=device,
+                                                                 precision=precision)
         return _cache[key]
 
 
@@ -39,7 +41,7 @@ def loaded_model(checkpoint: str):
 
     No lock: panels call this on every redraw and must not wait for a load on the worker thread.
     """
-    for (path, _, _), model in list(_cache.items()):
+    for (path, _, _, _), model in list(_cache.items()):
         if path == os.path.realpath(checkpoint):
             return model
     return None

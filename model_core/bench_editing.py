@@ -41,7 +41,7 @@ def time_regenerate(model, strips: int, steps: int, repeats: int) -> list[float]
 
 
 def print_editing_table(steps: int = 20, repeats: int = 5) -> None:
-    model = load_model(DEMO_CHECKPOINT)
+    model = load_model(DEMO_CHECKPOINT, precision="auto")
     print(f"\nEditing: regenerate the middle 3-s strip (bundled demo model, {steps} steps, precision auto, "
           f"{torch.get_num_threads()} torch threads, {repeats} runs each)")
     print(f"{'timeline':<22}{'frames':>8}{'min s':>8}{'median s':>10}{'max s':>8}")
