@@ -88,10 +88,14 @@ def editing_report(model, scenes, reference, steps_list, args) -> str:
             lines += [f"Path following, {steps} steps" + (", heading along the tangent" if heading else "") + ":", "",
                       "| strip | path | mean distance (m) | max distance (m) | foot skating (m/s) |",
                       "|---|---|---:|---:|---:|"]
-            lines += [f"| {a} | {shape} | {mean:.3f} | {worst:.3f} | {skate:.3f} |"
+            lines += [f"| {a} | {shape} | {_metres(mean)} | {_metres(worst)} | {skate:.3f} |"
                       for a, shape, mean, worst, skate in rows]
             lines.append("")
     return "\n".join(lines)
+
+
+def _metres(value: float) -> str:
+    return "–" if value != value else f"{value:.4f}"
 
 
 def say(message: str) -> None:

@@ -203,6 +203,8 @@ def evaluate_paths(model, steps: int, seed: int = 0, precision: str = "auto", he
         forward = free.rotations[start - 1, 0, :2, 2]
         c, s = forward / np.linalg.norm(forward)
         turn = np.array([[c, -s], [s, c]])
+        rows.append((action, "none (no path)", float("nan"), float("nan"),
+                     foot_skating(np.asarray(free.joints[start:start + frames], np.float64), fps)))
         for shape, make in PATH_SHAPES.items():
             path = (np.asarray(make(length)) @ turn.T).tolist()
             motion = compose(model, segments, steps=steps, seed=seed, precision=precision,
