@@ -82,7 +82,7 @@ def test_builder_validates_the_zip_and_leaves_dev_files_out(built_zip):
     assert check.returncode == 0, check.stdout + check.stderr
     names = zipfile.ZipFile(built_zip).namelist()
     for required in ("blender_manifest.toml", "__init__.py", "flowmdm_blender/generate.py", "operators/generate.py",
-                     "ui/panels.py", "model_core/composition.py"):
+                     "ui/panels.py", "model_core/composition.py", "model_core/data/demo_model.pt"):
         assert required in names
     for name in names:
         top = name.split("/")[0]
@@ -91,6 +91,7 @@ def test_builder_validates_the_zip_and_leaves_dev_files_out(built_zip):
         assert not name.endswith(".md") or name == "README.md", name
         assert not name.startswith(("model_core/training/", "model_core/corpus/", "model_core/evaluation/",
                                     "model_core/evaluate_demo.py", "model_core/bench.py")), name
+        assert not name.endswith(".train.pt"), name  # the demo model's training state stays in the repository
 
 
 def test_installs_from_the_zip_into_an_isolated_user_folder_and_registers(built_zip, tmp_path):

@@ -56,3 +56,16 @@ def test_wave_raises_the_right_hand_above_the_head(motion):
     wave = segment(motion, 3)
     assert (wave[:, 21, 2] > wave[:, 15, 2]).any()                        # right wrist above the head
     assert not (segment(motion, 1)[:, 21, 2] > segment(motion, 1)[:, 15, 2]).any()
+
+
+def test_the_bundled_checkpoint_is_inference_only_and_its_training_state_lies_beside_it():
+    import torch
+
+    from model_core.checkpoint import read_train_state, train_state_path
+
+    payload = torch.load(DEMO_CHECKPOINT, map_location="cpu", weights_only=True)
+    assert payload["train_state"] is None
+    assert DEMO_CHECKPOINT.stat().st_size < 8 * 2**20
+    assert train_state_path(DEMO_CHECKPOINT).name == "demo_model.train.pt"
+    state = read_train_state(DEMO_CHECKPOINT)
+    assert state is not None and "optimizer" in state
