@@ -16,7 +16,7 @@ import numpy as np
 from . import keyframes, takes, trajectories
 from .armature import (ARMATURE_NAME, RX90, add_proxy_body, add_smpl_mesh_from_file, build_smpl_armature,
                        find_armature, skeleton_of)
-from .engine import submodule
+from .engine import model_core
 from .properties import scene_fps
 from .takes import TakeInfo
 
@@ -92,8 +92,8 @@ def _apply_motion(scene, motion, seed, skeleton, frame_start, show_trajectories,
     ob = find_armature(scene)
     if ob is None:
         if skeleton is None:
-            sk = submodule("skeleton")
-            skeleton = sk.load_smpl_skeleton(smpl_model_path) if smpl_model_path else sk.default_skeleton()
+            skeleton = (model_core.load_smpl_skeleton(smpl_model_path) if smpl_model_path
+                        else model_core.default_skeleton())
         ob = build_smpl_armature(scene, skeleton, name=ARMATURE_NAME)
         if smpl_model_path:
             add_smpl_mesh_from_file(ob, smpl_model_path)
@@ -125,7 +125,7 @@ def _apply_motion(scene, motion, seed, skeleton, frame_start, show_trajectories,
         scene.frame_start, scene.frame_end = start, end
     if show_trajectories:
         import torch
-        joints = submodule("skeleton").forward_kinematics(
+        joints = model_core.forward_kinematics(
             skeleton, torch.from_numpy(sampled.rotmats()), torch.from_numpy(sampled.translation), include_hands=True)
         # model_core's world is Rx90 · armature space; the armature may have been moved since.
         mw = np.array(ob.matrix_world)

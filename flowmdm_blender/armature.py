@@ -13,7 +13,7 @@ import math
 import bpy
 import numpy as np
 
-from .engine import submodule
+from .engine import model_core
 
 ARMATURE_NAME = "FlowMDM SMPL"
 TAIL_MIN, TAIL_MAX, LEAF_TAIL = 0.03, 0.25, 0.06
@@ -62,7 +62,7 @@ def build_smpl_armature(where, skeleton=None, name: str = ARMATURE_NAME) -> bpy.
 
     ``where`` must be reachable from the active view layer: bones can only be made in edit mode.
     """
-    sk = skeleton if skeleton is not None else submodule("skeleton").default_skeleton()
+    sk = skeleton if skeleton is not None else model_core.default_skeleton()
     rest = as_numpy(sk.rest_joints)
     names, parents = list(sk.names), [int(p) for p in sk.parents]
     data = bpy.data.armatures.new(name)
@@ -111,7 +111,7 @@ def skeleton_of(ob: bpy.types.Object):
     names = tuple(ob["flowmdm_joint_names"])
     bones = ob.data.bones
     parents = tuple(names.index(bones[n].parent.name) if bones[n].parent else -1 for n in names)
-    return submodule("skeleton").Skeleton(names=names, parents=parents,
+    return model_core.Skeleton(names=names, parents=parents,
                                           rest_joints=torch.from_numpy(rest_joints_of(ob)))
 
 
@@ -235,4 +235,4 @@ def add_proxy_body(armature: bpy.types.Object, name: str = PROXY_NAME) -> bpy.ty
 
 def add_smpl_mesh_from_file(armature: bpy.types.Object, path) -> bpy.types.Object:
     """``add_smpl_mesh`` for the user's SMPL / SMPL-H / SMPL-X model file (.pkl or .npz)."""
-    return add_smpl_mesh(armature, submodule("smpl_file").read_smpl_model(path))
+    return add_smpl_mesh(armature, model_core.read_smpl_model(path))

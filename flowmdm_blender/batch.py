@@ -33,7 +33,7 @@ from pathlib import Path
 from . import batch_guard
 from .batch_editing import add_edit_arguments, check_edit_arguments
 from .batch_guard import log
-from .engine import model_core, submodule
+from .engine import model_core
 
 EXTENSION_MODULE = "bl_ext.user_default.flowmdm"
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -70,7 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--render", type=Path, help="preview PNG (a folder in folder mode)")
     parser.add_argument("--render-anim", type=Path, help="animation MP4 (a folder in folder mode)")
     parser.add_argument("--smpl", type=Path, help="SMPL/SMPL-H model file: exact rest joints and a body mesh")
-    submodule("cli_options").add_sampling_arguments(parser, seed=42, device="auto")
+    model_core.add_sampling_arguments(parser, seed=42, device="auto")
     parser.add_argument("--fps", type=float, help="scene frame rate (default: the model's)")
     parser.add_argument("--shard", help="i/n: process only the i-th of n slices of a folder (1 ≤ i ≤ n)")
     parser.add_argument("--overwrite", action="store_true", help="replace existing outputs")

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from .batch_guard import log
-from .engine import submodule
+from .engine import model_core
 
 
 def add_edit_arguments(parser: argparse.ArgumentParser) -> None:
@@ -27,10 +27,9 @@ def check_edit_arguments(args, timeline: Path) -> None:
         return
     if timeline.is_dir():
         raise ValueError("--from edits one result: give a single TIMELINE.json, not a folder")
-    cli = submodule("cli")
-    cli._check_edit_arguments(args, len(submodule("timeline").load_timeline(timeline).segments))
+    model_core.check_edit_options(args, len(model_core.load_timeline(timeline).segments))
     if args.source is not None:
-        cli._load_previous(args.source)
+        model_core.load_previous_motion(args.source)
 
 
 def edit_request(scene, settings, args):
@@ -41,13 +40,12 @@ def edit_request(scene, settings, args):
     from dataclasses import replace
 
     from . import generate, properties
-    from .engine import model_core
     from .strips import model_segments
 
-    cli = submodule("cli")
-    previous = cli._load_previous(args.source)
+    previous = model_core.load_previous_motion(args.source)
     request = generate.snapshot_request(scene, settings)
     segments, _ = model_segments(request.strips, properties.scene_fps(scene), previous.fps)
     plan = model_core.plan_edit(previous, segments, args.regenerate, request.paths)
-    log().info(f"kept strips: {cli._indices(plan.kept)}; regenerated strips: {cli._indices(plan.regenerated)}")
+    log().info(f"kept strips: {model_core.format_strip_indices(plan.kept)}; "
+               f"regenerated strips: {model_core.format_strip_indices(plan.regenerated)}")
     return replace(request, kind="regenerate", previous=previous, regenerate=tuple(args.regenerate))

@@ -11,7 +11,6 @@ import time
 from .batch_editing import edit_request
 from .batch_guard import OutputTaken, log, output_locks
 from .batch_summary import base_record, skipped_record, write_summary
-from .engine import submodule
 from .engine import model_core
 
 
@@ -48,7 +47,7 @@ def run_jobs(args, jobs: list, skipped: list) -> int:
     records = [skipped_record(job, args) for job in skipped]
     try:
         device = model_cache.resolve_device(settings.device)
-        precision = submodule("precision").resolve_precision(settings.precision, device).name
+        precision = model_core.resolve_precision(settings.precision, device).name
         model = model_cache.get_model(settings.checkpoint, settings.clip_path, device, precision)
     except Exception as error:
         log().error(str(error))

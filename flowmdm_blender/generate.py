@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 from . import jobs, model_cache, provenance
-from .engine import submodule
+from .engine import model_core
 from .strips import Strip, TrainedRange, has_errors, in_time_order, model_segments, validate
 
 # preference enum → the dataset whose trained range applies before a model is loaded
@@ -62,7 +62,7 @@ class GenerationRequest:
 
 def bundled_checkpoint() -> str:
     """The demo model shipped inside model_core (the default when nothing else is chosen)."""
-    return str(submodule("demo").DEMO_CHECKPOINT)
+    return str(model_core.DEMO_CHECKPOINT)
 
 
 def settings_from_preferences(prefs) -> Settings:
@@ -97,7 +97,7 @@ def trained_range(settings: Settings) -> TrainedRange:
     model = model_cache.loaded_model(settings.checkpoint)
     config = getattr(model, "config", None)
     if config is None:
-        defaults = submodule("config").DATASET_DEFAULTS[settings.dataset_hint]
+        defaults = model_core.DATASET_DEFAULTS[settings.dataset_hint]
         return TrainedRange(defaults["fps"], defaults["min_segment_frames"], defaults["max_segment_frames"])
     return TrainedRange(config.fps, config.min_segment_frames, config.max_segment_frames, config.max_total_frames)
 
@@ -151,7 +151,7 @@ def request_from_take(action, scene) -> GenerationRequest:
 
 @dataclass
 class Result:
-    motion: object  # model_core.composition.Motion
+    motion: object  # model_core.Motion
     frame_start: int  # scene frame of the first strip
     strips: list = field(default_factory=list)  # what the take is made from, time order (take_source)
     kept: list | None = None  # regenerate: strips kept / regenerated (time order)
@@ -163,7 +163,7 @@ def run_request(request: GenerationRequest, progress: Callable[[int, int], None]
     """Load (or reuse) the model and compose, regenerate or continue. Off the main thread: no bpy here."""
     settings = request.settings
     device = model_cache.resolve_device(settings.device)
-    precision = submodule("precision").resolve_precision(settings.precision, device).name
+    precision = model_core.resolve_precision(settings.precision, device).name
     model = model_cache.get_model(settings.checkpoint, settings.clip_path, device, precision)
     segments, frame_start = model_segments(request.strips, request.scene_fps, model.config.fps)
     config = model.config
@@ -175,10 +175,9 @@ def run_request(request: GenerationRequest, progress: Callable[[int, int], None]
     options = dict(steps=settings.steps, guidance=guidance, bpe_fraction=bpe_fraction, seed=request.seed,
                    device=device, precision=precision, sampler=settings.sampler, progress=progress, cancel=cancel,
                    paths=request.paths, path_heading=request.path_heading)
-    composition = submodule("composition")
     try:
         result = _run_kind(model, request, segments, frame_start, ordered, options)
-    except composition.Cancelled:
+    except model_core.Cancelled:
         raise Cancelled("generation cancelled") from None
     made_of = request.strips if request.kind != "continue" else result.strips
     result.provenance = provenance.describe(
@@ -191,8 +190,6 @@ def run_request(request: GenerationRequest, progress: Callable[[int, int], None]
 def _run_kind(model, request: GenerationRequest, segments, frame_start: int, ordered: list[Strip],
               options: dict) -> Result:
     """The engine call for the request's kind (worker thread)."""
-    from .engine import model_core
-
     if request.kind == "compose":
         return Result(model_core.compose(model, segments, **options), frame_start, ordered)
     if request.kind == "regenerate":

@@ -16,7 +16,7 @@ import numpy as np
 
 from . import action_compat
 from .armature import PELVIS_CORRECTION, as_numpy, pelvis_location, rest_joints_of
-from .engine import submodule
+from .engine import model_core
 
 BODY_JOINTS = 22
 JERK_PROPERTY = "flowmdm_jerk"
@@ -33,7 +33,7 @@ class SampledMotion:
 
     def rotmats(self) -> np.ndarray:
         import torch
-        return submodule("rotations").quaternion_to_matrix(torch.from_numpy(self.quaternions)).numpy()
+        return model_core.quaternion_to_matrix(torch.from_numpy(self.quaternions)).numpy()
 
 
 def motion_rotations(motion, skeleton) -> tuple[np.ndarray, np.ndarray]:
@@ -42,7 +42,7 @@ def motion_rotations(motion, skeleton) -> tuple[np.ndarray, np.ndarray]:
     if motion.rotations is not None and motion.translation is not None:
         return as_numpy(motion.rotations)[:, :BODY_JOINTS], as_numpy(motion.translation)
     import torch
-    rotmats, translation = submodule("skeleton").inverse_kinematics(
+    rotmats, translation = model_core.inverse_kinematics(
         skeleton, torch.as_tensor(as_numpy(motion.joints)))
     return as_numpy(rotmats), as_numpy(translation)
 
@@ -81,10 +81,9 @@ def lerp_series(values: np.ndarray, times: np.ndarray) -> np.ndarray:
 
 def sample_motion(motion, skeleton, target_fps: float, frame_start: int) -> SampledMotion:
     import torch
-    rotations = submodule("rotations")
     rotmats, translation = motion_rotations(motion, skeleton)
-    quats = rotations.matrix_to_quaternion(torch.from_numpy(rotmats))
-    quats = rotations.continuous_quaternions(quats).numpy().astype(np.float64)
+    quats = model_core.matrix_to_quaternion(torch.from_numpy(rotmats))
+    quats = model_core.continuous_quaternions(quats).numpy().astype(np.float64)
     times = resample_times(len(rotmats), float(motion.fps), target_fps)
     return SampledMotion(frames=frame_start + np.arange(len(times), dtype=np.float64), times=times,
                          quaternions=slerp_series(quats, times), translation=lerp_series(translation, times))
@@ -135,7 +134,7 @@ def frame_jerk(motion, sampled: SampledMotion) -> np.ndarray:
     """Per-scene-frame jerk: max over the body joints of model_core's per-joint jerk, in metres per
     frame³ at the model's fps like Peak Jerk (though a Euclidean, not L1, norm), resampled linearly."""
     import torch
-    jerk = as_numpy(submodule("metrics").per_joint_jerk(torch.as_tensor(as_numpy(motion.joints))))  # [T, J]
+    jerk = as_numpy(model_core.per_joint_jerk(torch.as_tensor(as_numpy(motion.joints))))  # [T, J]
     return lerp_series(jerk.max(axis=1), sampled.times)
 
 

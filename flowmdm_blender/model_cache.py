@@ -16,14 +16,14 @@ _cache: dict[tuple[str, str, str, str], object] = {}
 
 def resolve_device(choice: str) -> str:
     """'auto' → the best available device; 'cpu', 'cuda', 'cuda:N', 'mps' are checked (ValueError)."""
-    from .engine import submodule
-    return str(submodule("composition").resolve_device(choice or "auto"))
+    from .engine import model_core
+    return str(model_core.resolve_device(choice or "auto"))
 
 
 def get_model(checkpoint: str, clip_path: str | None, device: str, precision: str = "fp32"):
     """The model for these files on this device, loading it on first use; precision "bf16" (or
     "auto" on a CPU with native bf16) prepares the network for bf16 once, at load."""
-    from .engine import submodule
+    from .engine import model_core
 
     if not checkpoint or not os.path.isfile(checkpoint):
         raise FileNotFoundError(f"Checkpoint not found: '{checkpoint}'. Choose a model file in the FlowMDM preferences (batch: --checkpoint).")
@@ -31,8 +31,8 @@ def get_model(checkpoint: str, clip_path: str | None, device: str, precision: st
     with _lock:
         if key not in _cache:
             _cache.clear()  # one model at a time: a second one would double the memory
-            _cache[key] = submodule("checkpoint").load_model(checkpoint, clip_path=clip_path or None, device=device,
-                                                                 precision=precision)
+            _cache[key] = model_core.load_model(checkpoint, clip_path=clip_path or None, device=device,
+                                                precision=precision)
         return _cache[key]
 
 

@@ -6,10 +6,10 @@ writes them, this module converts between model frames and the scene's frames.
 """
 from __future__ import annotations
 
-from .engine import submodule
+from .engine import model_core
 from .strips import Strip, to_model_frames, to_scene_frames
 
-TimelineFormatError = submodule("timeline").TimelineError
+TimelineFormatError = model_core.TimelineError
 
 
 INT32_MIN, INT32_MAX = -(2**31), 2**31 - 1  # the range of Blender's int properties
@@ -22,12 +22,12 @@ def read_timeline_file(path: str, scene_fps: float, default_model_fps: float, sc
     Without `"start"`, the segments are laid end to end from `scene_start`; without `"fps"`, the
     lengths are taken to be at `default_model_fps` (the selected model's rate).
     """
-    return _strips(submodule("timeline").load_timeline(path), scene_fps, default_model_fps, scene_start, str(path))
+    return _strips(model_core.load_timeline(path), scene_fps, default_model_fps, scene_start, str(path))
 
 
 def strips_from_dict(data, scene_fps: float, default_model_fps: float, scene_start: int = 1,
                      source: str = "timeline") -> list[Strip]:
-    return _strips(submodule("timeline").parse_timeline(data, source), scene_fps, default_model_fps, scene_start,
+    return _strips(model_core.parse_timeline(data, source), scene_fps, default_model_fps, scene_start,
                    source)
 
 
@@ -62,7 +62,7 @@ def write_timeline_file(path: str, strips: list[Strip], scene_fps: float, model_
     if not strips:
         raise TimelineFormatError("Nothing to export: the strip list is empty.")
     data = timeline_dict(strips, scene_fps, model_fps)
-    submodule("timeline").write_timeline(path, list(zip(data["text"], data["lengths"])), data["start"], data["fps"])
+    model_core.write_timeline(path, list(zip(data["text"], data["lengths"])), data["start"], data["fps"])
 
 
 def strips_from_markers(markers: list[tuple[str, int]], scene_end: int, default_duration: int) -> list[Strip]:

@@ -15,7 +15,7 @@ import numpy as np
 
 from . import action_compat
 from .armature import as_numpy, skeleton_of
-from .engine import submodule
+from .engine import model_core
 from .jerk_colors import BASE_COLORS, jerk_colors
 
 COLLECTION = "FlowMDM Trajectories"  # the name a new collection gets; it is found by its tag
@@ -155,7 +155,7 @@ def trajectory_jerk(joints: np.ndarray, fps: float | None = None) -> np.ndarray:
     per frame³, or in m/s³ with ``fps``."""
     import torch
     traced = joints[:, [joint for _, joint, _ in TRACKS]]
-    return as_numpy(submodule("metrics").per_joint_jerk(torch.as_tensor(traced), fps=fps))
+    return as_numpy(model_core.per_joint_jerk(torch.as_tensor(traced), fps=fps))
 
 
 JERK_REFERENCE_PROPERTY = "flowmdm_jerk_reference"  # action property: J_GT of its model, m/s³
@@ -163,7 +163,7 @@ JERK_REFERENCE_PROPERTY = "flowmdm_jerk_reference"  # action property: J_GT of i
 
 def jerk_reference(dataset: str, model_fps: float) -> float:
     """J_GT for a model's dataset (model_core.metrics, as the PJ/AUJ numbers use it) in m/s³."""
-    per_frame = submodule("metrics").JERK_REFERENCE["humanml" if dataset == "humanml" else "babel"]
+    per_frame = model_core.JERK_REFERENCE["humanml" if dataset == "humanml" else "babel"]
     return float(per_frame) * float(model_fps) ** 3
 
 
@@ -214,9 +214,9 @@ def armature_joints(ob: bpy.types.Object, frame_start: int, frame_end: int) -> n
         values = curve(f'pose.bones["{names[0]}"].location', c)
         if values is not None:
             location[:, c] = values
-    rotmats = submodule("rotations").quaternion_to_matrix(torch.from_numpy(quats))
+    rotmats = model_core.quaternion_to_matrix(torch.from_numpy(quats))
     # Armature space = FK with the pose bones' own rotations and the pelvis location as translation.
-    local = submodule("skeleton").forward_kinematics(skeleton_of(ob), rotmats, torch.from_numpy(location)).numpy()
+    local = model_core.forward_kinematics(skeleton_of(ob), rotmats, torch.from_numpy(location)).numpy()
     mw = np.array(ob.matrix_world)
     return local @ mw[:3, :3].T + mw[:3, 3]
 
@@ -243,18 +243,17 @@ def transition_metrics(motion, window: int = TRANSITION_WINDOW, frame_start: int
     """Peak Jerk and Area Under the Jerk in a ``window``-frame window around each segment boundary
     (FlowMDM §6.2: window [m − L//2, m + L − L//2), clipped to the motion), at the model's fps."""
     import torch
-    metrics = submodule("metrics")
     joints = torch.as_tensor(as_numpy(motion.joints)[:, :22])
-    reference = metrics.JERK_REFERENCE["humanml" if motion.dataset == "humanml" else "babel"]
+    reference = model_core.JERK_REFERENCE["humanml" if motion.dataset == "humanml" else "babel"]
     results = []
     for i, boundary in enumerate(int(b) for b in motion.boundaries):
         start, end = max(0, boundary - window // 2), min(len(joints), boundary + window - window // 2)
         if end - start < 4:  # third differences need four frames
             continue
-        curve = metrics.jerk_curve(joints[None, start:end])
+        curve = model_core.jerk_curve(joints[None, start:end])
         entry = {"index": i, "frame": boundary, "from": motion.texts[i], "to": motion.texts[i + 1],
-                 "peak_jerk": float(metrics.peak_jerk(curve)),
-                 "auj": float(metrics.area_under_jerk(curve, reference))}
+                 "peak_jerk": float(model_core.peak_jerk(curve)),
+                 "auj": float(model_core.area_under_jerk(curve, reference))}
         if frame_start is not None and target_fps is not None:
             entry["scene_frame"] = frame_start + int(round(boundary * target_fps / float(motion.fps)))
         results.append(entry)

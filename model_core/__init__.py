@@ -22,6 +22,17 @@ _EXPORTS = {
     "check_output": "safe_output", "atomic_output": "safe_output", "OutputError": "safe_output",
     "pid_alive": "safe_output", "remove_stale_temporaries": "safe_output", "foot_skating": "corpus.quality",
     "unknown_words": "vocabulary", "known_actions": "vocabulary", "model_vocabulary": "vocabulary",
+    "resolve_device": "composition", "resolve_precision": "precision",
+    "parse_timeline": "timeline", "TimelineError": "timeline",
+    "check_edit_options": "cli", "load_previous_motion": "cli", "format_strip_indices": "cli",
+    "add_sampling_arguments": "cli_options",
+    "DEMO_CHECKPOINT": "demo", "DATASET_DEFAULTS": "config",
+    "Skeleton": "skeleton", "default_skeleton": "skeleton", "load_smpl_skeleton": "skeleton",
+    "forward_kinematics": "skeleton", "inverse_kinematics": "skeleton", "read_smpl_model": "smpl_file",
+    "quaternion_to_matrix": "rotations", "matrix_to_quaternion": "rotations", "axis_angle_to_matrix": "rotations",
+    "continuous_quaternions": "rotations",
+    "per_joint_jerk": "metrics", "jerk_curve": "metrics", "peak_jerk": "metrics", "area_under_jerk": "metrics",
+    "JERK_REFERENCE": "metrics",
 }
 
 __all__ = sorted(_EXPORTS)

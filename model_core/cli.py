@@ -80,7 +80,7 @@ def _save(motion, args: argparse.Namespace) -> None:
         motion.save_npz(temporary)
 
 
-def _load_previous(path: Path):
+def load_previous_motion(path: Path):
     """OLD.npz as a Motion, or a one-line error naming what is wrong with it."""
     from .composition import Motion
 
@@ -96,7 +96,9 @@ def _load_previous(path: Path):
     return previous
 
 
-def _check_edit_arguments(args: argparse.Namespace, count: int) -> None:
+def check_edit_options(args: argparse.Namespace, count: int) -> None:
+    """--from / --regenerate / --continue-from / --at-frame checked against a timeline of ``count`` strips
+    (ValueError with the one-line message the CLI prints)."""
     if args.regenerate and args.source is None:
         raise ValueError("--regenerate needs --from OLD.npz (the result whose other strips are kept)")
     if args.at_frame is not None and args.continue_from is None:
@@ -110,9 +112,9 @@ def _check_edit_arguments(args: argparse.Namespace, count: int) -> None:
 def run_compose(args: argparse.Namespace) -> None:
     _checked_out(args)  # before any work: an existing file, a link or an input is refused at once
     timeline = load_timeline(args.timeline)  # a bad file fails before torch loads
-    _check_edit_arguments(args, len(timeline.segments))
+    check_edit_options(args, len(timeline.segments))
     previous_path = args.source or args.continue_from
-    previous = _load_previous(previous_path) if previous_path is not None else None
+    previous = load_previous_motion(previous_path) if previous_path is not None else None
 
     from tqdm import tqdm
 
@@ -136,7 +138,8 @@ def run_compose(args: argparse.Namespace) -> None:
 
             check_previous(model, previous)
             plan = plan_edit(previous, segments, args.regenerate, timeline.paths)
-            print(f"kept strips: {_indices(plan.kept)}; regenerated strips: {_indices(plan.regenerated)}")
+            print(f"kept strips: {format_strip_indices(plan.kept)}; "
+                  f"regenerated strips: {format_strip_indices(plan.regenerated)}")
             motion = regenerate(model, previous, segments, strips=args.regenerate, progress=progress, **options)
         elif args.continue_from is not None:
             from .editing import continue_from
@@ -152,7 +155,8 @@ def run_compose(args: argparse.Namespace) -> None:
           f"{len(motion.texts)} segments")
 
 
-def _indices(indices: list[int]) -> str:
+def format_strip_indices(indices: list[int]) -> str:
+    """Strip indices as the CLI prints them ("0 2", or "none")."""
     return " ".join(map(str, indices)) if indices else "none"
 
 

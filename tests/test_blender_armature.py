@@ -175,14 +175,14 @@ os.symlink(root, os.path.join(ext, 'flowmdm'))
 addon_utils.enable("bl_ext.user_default.flowmdm", default_set=True)
 from bl_ext.user_default.flowmdm.flowmdm_blender import apply, engine
 import torch
-rotations, skeleton = engine.submodule("rotations"), engine.submodule("skeleton")
+mc = engine.model_core
 frames = 20
 aa = torch.from_numpy(0.3 * np.sin(np.linspace(0, 3, frames)[:, None, None] + np.arange(66).reshape(1, 22, 3)))
-local = rotations.axis_angle_to_matrix(aa)
-local[:, 0] = rotations.axis_angle_to_matrix(torch.tensor([np.pi / 2, 0.0, 0.0], dtype=torch.float64)) @ local[:, 0]
+local = mc.axis_angle_to_matrix(aa)
+local[:, 0] = mc.axis_angle_to_matrix(torch.tensor([np.pi / 2, 0.0, 0.0], dtype=torch.float64)) @ local[:, 0]
 translation = torch.zeros(frames, 3, dtype=torch.float64)
-joints = skeleton.forward_kinematics(skeleton.default_skeleton(), local, translation)
-motion = engine.submodule("composition").Motion(
+joints = mc.forward_kinematics(mc.default_skeleton(), local, translation)
+motion = mc.Motion(
     features=np.zeros((frames, 135), np.float32), joints=joints.numpy(), rotations=local.numpy(),
     translation=translation.numpy(), fps=30.0, lengths=[10, 10], texts=["a", "b"], boundaries=[10], dataset="babel")
 scene = bpy.context.scene
