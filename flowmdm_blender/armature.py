@@ -149,7 +149,7 @@ def smpl_bone_weights(weights: np.ndarray) -> np.ndarray:
 def add_smpl_mesh(armature: bpy.types.Object, smpl_model: dict, name: str = "FlowMDM SMPL body") -> bpy.types.Object:
     """Skin the SMPL template mesh to ``armature`` (linear blend skinning, one vertex group per bone).
 
-    ``smpl_model`` is what ``model_core.smpl_file.read_smpl_model`` returns (``v_template`` [V,3],
+    ``smpl_model`` is what ``model_core.motion.smpl_file.read_smpl_model`` returns (``v_template`` [V,3],
     ``f`` [F,3], ``weights`` [V,J]). The mesh is parented to the armature without offset, so its
     template-frame vertices sit on the identity-rest bones. No pose or shape blend shapes: Blender's
     armature modifier is plain linear blend skinning.

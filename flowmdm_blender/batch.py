@@ -187,7 +187,7 @@ def _main(args) -> int:
         jobs, skipped = plan_jobs(args)
         try:
             check_edit_arguments(args, args.timeline or DEMO_TIMELINE)
-        except ValueError as error:  # model_core.cli's message
+        except ValueError as error:  # model_core.cli.compose's message
             raise BatchError(str(error)) from None
     except BatchError as error:
         log().error(str(error))

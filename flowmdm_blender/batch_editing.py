@@ -1,5 +1,5 @@
 """The batch's editing options (issue 8): the same --from / --regenerate as `python -m model_core
-compose`, with model_core.cli's checks and messages; batch.py parses, batch_run.py generates."""
+compose`, with model_core.cli.compose's checks and messages; batch.py parses, batch_run.py generates."""
 from __future__ import annotations
 
 import argparse
@@ -17,11 +17,11 @@ def add_edit_arguments(parser: argparse.ArgumentParser) -> None:
                            "at the same position; regenerate the changed, inserted and appended ones")
     edit.add_argument("--regenerate", type=int, nargs="+", default=[], metavar="I",
                       help="with --from: also regenerate these strips (0-based) even if unchanged")
-    parser.set_defaults(continue_from=None, at_frame=None)  # what model_core.cli's checks also read
+    parser.set_defaults(continue_from=None, at_frame=None)  # what model_core.cli.compose's checks also read
 
 
 def check_edit_arguments(args, timeline: Path) -> None:
-    """model_core.cli's checks and messages, before anything is generated (ValueError: the batch's
+    """model_core.cli.compose's checks and messages, before anything is generated (ValueError: the batch's
     bad-argument error, exit 2)."""
     if args.source is None and not args.regenerate:
         return

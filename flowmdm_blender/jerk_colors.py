@@ -12,7 +12,7 @@ the deviation saturates at two standard deviations, so anything that abrupt is d
 shade. ``DARKEN = 0.85`` keeps the darkest shade (15 % of the base) recognisably of its hue.
 
 That scale is each take's own, so two takes cannot be compared by eye. "Comparable across takes"
-uses a fixed reference instead, J_GT (the mean jerk of real transitions, model_core.metrics):
+uses a fixed reference instead, J_GT (the mean jerk of real transitions, model_core.motion.metrics):
 
     deviation = clip((j − J_GT) / (SPAN · J_GT), 0, 1)
 

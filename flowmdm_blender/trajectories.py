@@ -162,7 +162,7 @@ JERK_REFERENCE_PROPERTY = "flowmdm_jerk_reference"  # action property: J_GT of i
 
 
 def jerk_reference(dataset: str, model_fps: float) -> float:
-    """J_GT for a model's dataset (model_core.metrics, as the PJ/AUJ numbers use it) in m/s³."""
+    """J_GT for a model's dataset (model_core.motion.metrics, as the PJ/AUJ numbers use it) in m/s³."""
     per_frame = model_core.JERK_REFERENCE["humanml" if dataset == "humanml" else "babel"]
     return float(per_frame) * float(model_fps) ** 3
 

@@ -12,27 +12,32 @@ from __future__ import annotations
 import importlib
 
 _EXPORTS = {
+    # the composition layer (this folder): load, compose, edit, timelines, vocabulary
     "load_model": "checkpoint", "load_checkpoint": "checkpoint", "save_checkpoint": "checkpoint",
-    "CheckpointError": "checkpoint",
-    "compose": "composition", "Motion": "composition", "Cancelled": "composition",
+    "CheckpointError": "checkpoint", "DEMO_CHECKPOINT": "demo",
+    "compose": "composition", "Motion": "composition", "Cancelled": "composition", "resolve_device": "composition",
     "regenerate": "editing", "continue_from": "editing", "plan_edit": "editing", "EditPlan": "editing",
-    "EditError": "editing", "validate_path": "paths",
+    "EditError": "editing",
     "read_timeline": "timeline", "write_timeline": "timeline", "load_timeline": "timeline",
-    "FlowMDMConfig": "config", "FlowMDM": "denoiser",
-    "check_output": "safe_output", "atomic_output": "safe_output", "OutputError": "safe_output",
-    "pid_alive": "safe_output", "remove_stale_temporaries": "safe_output", "foot_skating": "corpus.quality",
-    "unknown_words": "vocabulary", "known_actions": "vocabulary", "model_vocabulary": "vocabulary",
-    "resolve_device": "composition", "resolve_precision": "precision",
     "parse_timeline": "timeline", "TimelineError": "timeline",
-    "check_edit_options": "cli", "load_previous_motion": "cli", "format_strip_indices": "cli",
-    "add_sampling_arguments": "cli_options",
-    "DEMO_CHECKPOINT": "demo", "DATASET_DEFAULTS": "config",
-    "Skeleton": "skeleton", "default_skeleton": "skeleton", "load_smpl_skeleton": "skeleton",
-    "forward_kinematics": "skeleton", "inverse_kinematics": "skeleton", "read_smpl_model": "smpl_file",
-    "quaternion_to_matrix": "rotations", "matrix_to_quaternion": "rotations", "axis_angle_to_matrix": "rotations",
-    "continuous_quaternions": "rotations",
-    "per_joint_jerk": "metrics", "jerk_curve": "metrics", "peak_jerk": "metrics", "area_under_jerk": "metrics",
-    "JERK_REFERENCE": "metrics",
+    "unknown_words": "vocabulary", "known_actions": "vocabulary", "model_vocabulary": "vocabulary",
+    # network/
+    "FlowMDMConfig": "network.config", "DATASET_DEFAULTS": "network.config", "FlowMDM": "network.denoiser",
+    "resolve_precision": "network.precision",
+    # motion/
+    "Skeleton": "motion.skeleton", "default_skeleton": "motion.skeleton", "load_smpl_skeleton": "motion.skeleton",
+    "forward_kinematics": "motion.skeleton", "inverse_kinematics": "motion.skeleton",
+    "read_smpl_model": "motion.smpl_file", "validate_path": "motion.paths",
+    "quaternion_to_matrix": "motion.rotations", "matrix_to_quaternion": "motion.rotations",
+    "axis_angle_to_matrix": "motion.rotations", "continuous_quaternions": "motion.rotations",
+    "per_joint_jerk": "motion.metrics", "jerk_curve": "motion.metrics", "peak_jerk": "motion.metrics",
+    "area_under_jerk": "motion.metrics", "JERK_REFERENCE": "motion.metrics",
+    "foot_skating": "corpus.quality",
+    # cli/: the command line's options, edit checks and no-clobber output files, shared with the batch
+    "add_sampling_arguments": "cli.options",
+    "check_edit_options": "cli.compose", "load_previous_motion": "cli.compose", "format_strip_indices": "cli.compose",
+    "check_output": "cli.safe_output", "atomic_output": "cli.safe_output", "OutputError": "cli.safe_output",
+    "pid_alive": "cli.safe_output", "remove_stale_temporaries": "cli.safe_output",
 }
 
 __all__ = sorted(_EXPORTS)

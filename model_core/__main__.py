@@ -1,6 +1,6 @@
-"""`python -m model_core compose ...` (see cli.py)."""
+"""`python -m model_core compose ...` (see cli/compose.py)."""
 import sys
 
-from .cli import main
+from .cli.compose import main
 
 sys.exit(main())

@@ -16,10 +16,10 @@ from typing import Any
 
 import torch
 
-from .config import FlowMDMConfig
-from .denoiser import FlowMDM
-from .fast_bf16 import prepare_for_precision
-from .positional import Rotary, timestep_table
+from .network.config import FlowMDMConfig
+from .network.denoiser import FlowMDM
+from .network.fast_bf16 import prepare_for_precision
+from .network.positional import Rotary, timestep_table
 
 FORMAT = "flowmdm-blender/1"
 TRAIN_FORMAT = "flowmdm-blender/train-1"  # a slim checkpoint's training state, in a file beside it
@@ -216,14 +216,14 @@ def _text_encoder_entry(encoder) -> dict | None:
 
 
 def _bundled_codec(dataset: str):
-    from .codecs import BabelCodec, HumanMLCodec
+    from .motion.codecs import BabelCodec, HumanMLCodec
     return HumanMLCodec.bundled() if dataset == "humanml" else BabelCodec.bundled()
 
 
 def _normalization_entry(codec) -> dict | None:
     if codec is None:
         return None
-    from .codecs import HumanMLCodec
+    from .motion.codecs import HumanMLCodec
     kind = "humanml" if isinstance(codec, HumanMLCodec) else "babel"
     return {"kind": kind, "mean": torch.as_tensor(codec.mean).detach().cpu().float(),
             "std": torch.as_tensor(codec.std).detach().cpu().float()}
@@ -232,7 +232,7 @@ def _normalization_entry(codec) -> dict | None:
 def _codec_from_entry(entry: dict | None, dataset: str):
     if entry is None:
         return _bundled_codec(dataset)
-    from .codecs import BabelCodec, HumanMLCodec
+    from .motion.codecs import BabelCodec, HumanMLCodec
     codec_class = HumanMLCodec if entry.get("kind") == "humanml" else BabelCodec
     return codec_class(entry["mean"], entry["std"])
 

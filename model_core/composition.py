@@ -17,15 +17,14 @@ from typing import Callable
 import numpy as np
 import torch
 
-from . import diffusion
-from .path_features import check_paths, path_known
-from .diffusion import chain_schedule
-from .guidance import GuidedDenoiser
+from .diffusion.guidance import GuidedDenoiser
+from .diffusion.inpainting import KnownFeatures, blend_known, inpainted
+from .diffusion.sampler import Cancelled, CancelToken, cancellable, sampler_named
+from .diffusion.schedules import chain_schedule, official_schedule
 from .identity import model_fingerprint
-from .inpainting import KnownFeatures, blend_known, inpainted
-from .precision import Precision, resolve_precision
-from .sampler import Cancelled, CancelToken, cancellable, sampler_named
-from .skeleton import Skeleton, default_skeleton
+from .motion.path_features import check_paths, path_known
+from .motion.skeleton import Skeleton, default_skeleton
+from .network.precision import Precision, resolve_precision
 
 __all__ = ["Cancelled", "Motion", "SamplingOptions", "compose", "resolve_device", "validate_segments"]
 
@@ -208,7 +207,7 @@ def denoise_frames(model, options: SamplingOptions, text_features: torch.Tensor,
     x_T = torch.randn((1, sum(lengths), config.feature_dim), generator=generator).to(device)
     denoise = GuidedDenoiser(model, text_features, torch.tensor([lengths], device=device), options.guidance,
                              options.bpe_fraction, schedule.num_timesteps, options.precision.context_for(model))
-    alphas = diffusion.official_schedule(config.diffusion_steps, config.diffusion_steps).alphas_cumprod
+    alphas = official_schedule(config.diffusion_steps, config.diffusion_steps).alphas_cumprod
     for known in (keep, path):
         if known is not None:
             denoise = inpainted(denoise, known.to(device).batched(), alphas, generator)

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from typing import TYPE_CHECKING
 
-from .config import FlowMDMConfig
+from .network.config import FlowMDMConfig
 
 if TYPE_CHECKING:  # the text encoder module imports torch; DEMO_CHECKPOINT users (CLI, UI) must not
     from .text.learned import LearnedTextConfig

@@ -25,11 +25,11 @@ import torch
 
 from .composition import (Motion, SamplingOptions, _encode_texts, denoise_frames, motion_from_features,
                           path_release, validate_segments)
-from .inpainting import KnownFeatures
-from .path_features import check_paths, path_known
+from .diffusion.inpainting import KnownFeatures
+from .diffusion.sampler import CancelToken
 from .identity import model_fingerprint
-from .sampler import CancelToken
-from .skeleton import Skeleton
+from .motion.path_features import check_paths, path_known
+from .motion.skeleton import Skeleton
 
 # Chosen by measurement (README, "Editing"): over the 0.5 s of kept frames beside an edit the known
 # motion is held exactly in the noisy first half of the chain (t ≥ RAMP_FROM · T) and blended in

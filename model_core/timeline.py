@@ -91,7 +91,7 @@ def parse_timeline(data, source: str = "timeline") -> Timeline:
 
 
 def _parse_paths(paths, count: int, source: str) -> list:
-    from .paths import validate_path  # numpy only
+    from .motion.paths import validate_path  # numpy only
 
     if not isinstance(paths, list) or len(paths) != count:
         raise TimelineError(f"{source}: 'path' must list one entry per segment ({count}), null where a "

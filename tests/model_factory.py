@@ -7,8 +7,8 @@ from pathlib import Path
 import torch
 
 from model_core.checkpoint import save_checkpoint
-from model_core.config import FlowMDMConfig
-from model_core.denoiser import FlowMDM
+from model_core.network.config import FlowMDMConfig
+from model_core.network.denoiser import FlowMDM
 
 
 def tiny_config(**overrides) -> FlowMDMConfig:

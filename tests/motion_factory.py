@@ -2,7 +2,9 @@
 import numpy as np
 import torch
 
-from model_core import rotations, skeleton as sk
+from model_core.motion import rotations
+
+from model_core.motion import skeleton as sk
 from model_core.composition import Motion
 
 RX90 = torch.tensor([np.pi / 2, 0.0, 0.0], dtype=torch.float64)

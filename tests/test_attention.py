@@ -2,8 +2,8 @@
 import pytest
 import torch
 
-from model_core.attention import PAD_GROUP, banded_attention, naive_attention
-from model_core.fast_bf16 import prepare_bf16
+from model_core.network.attention import PAD_GROUP, banded_attention, naive_attention
+from model_core.network.fast_bf16 import prepare_bf16
 from model_factory import tiny_model
 
 torch.set_num_threads(1)

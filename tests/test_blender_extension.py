@@ -46,7 +46,7 @@ settings = generate.Settings(checkpoint=generate.bundled_checkpoint(), device="c
 info = generate.generate_blocking(bpy.context.scene, settings)
 print("TAKE" + json.dumps({"take": info.action_name, "frames": [info.frame_start, info.frame_end],
                            "excluded_loaded": sorted(m for m in sys.modules if m.startswith(name + ".model_core.")
-                                                     and m.split(".")[4] in ("training", "corpus", "evaluation"))}))
+                                                     and m.split(".")[4] in ("training", "corpus", "evaluation", "bench"))}))
 addon_utils.disable(name, default_set=True)
 print("DISABLED" + json.dumps({"scene_props_left": hasattr(bpy.types.Scene, "flowmdm_strips")}))
 """
@@ -82,7 +82,9 @@ def test_builder_validates_the_zip_and_leaves_dev_files_out(built_zip):
     assert check.returncode == 0, check.stdout + check.stderr
     names = zipfile.ZipFile(built_zip).namelist()
     for required in ("blender_manifest.toml", "__init__.py", "flowmdm_blender/generate.py", "operators/generate.py",
-                     "ui/panels.py", "model_core/composition.py", "model_core/data/demo_model.pt"):
+                     "ui/panels.py", "model_core/composition.py", "model_core/network/denoiser.py",
+                     "model_core/diffusion/sampler.py", "model_core/motion/codecs/babel.py", "model_core/text/learned.py",
+                     "model_core/cli/safe_output.py", "model_core/data/demo_model.pt"):
         assert required in names
     for name in names:
         top = name.split("/")[0]
@@ -90,7 +92,7 @@ def test_builder_validates_the_zip_and_leaves_dev_files_out(built_zip):
         assert not top.startswith("requirements") and "__pycache__" not in name, name
         assert not name.endswith(".md") or name == "README.md", name
         assert not name.startswith(("model_core/training/", "model_core/corpus/", "model_core/evaluation/",
-                                    "model_core/evaluate_demo.py", "model_core/bench.py")), name
+                                    "model_core/evaluate_demo.py", "model_core/bench/")), name
         assert not name.endswith(".train.pt"), name  # the demo model's training state stays in the repository
 
 

@@ -5,7 +5,9 @@ import pytest
 import torch
 
 from flowmdm_blender import action_compat, apply, takes
-from model_core import metrics, rotations, skeleton as sk
+from model_core.motion import metrics
+from model_core.motion import rotations
+from model_core.motion import skeleton as sk
 from motion_factory import fk, synthetic_motion
 
 pytestmark = pytest.mark.blender
@@ -162,7 +164,7 @@ def test_humanml_joints_are_keyed_through_inverse_kinematics(scene):
 
 
 def test_a_motion_composed_by_a_tiny_model_is_keyed_and_posed_as_its_joints(scene):
-    from model_core.codecs import BabelCodec
+    from model_core.motion.codecs import BabelCodec
     from model_core.composition import compose
     from model_core.text import LearnedTextConfig, LearnedTextEncoder
     from model_factory import tiny_model

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from flowmdm_blender import apply, jerk_colors, takes, trajectories
-from model_core import metrics
+from model_core.motion import metrics
 from motion_factory import fk, synthetic_motion
 
 pytestmark = pytest.mark.blender

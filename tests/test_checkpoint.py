@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from model_core.checkpoint import CheckpointError, load_checkpoint, load_model, save_checkpoint
-from model_core.config import FlowMDMConfig
+from model_core.network.config import FlowMDMConfig
 from model_factory import tiny_config, tiny_model, write_official_checkpoint, write_own_checkpoint
 
 torch.set_num_threads(1)
@@ -69,14 +69,14 @@ def test_full_size_official_checkpoint_loads_with_identical_outputs(tmp_path):
 
 
 def model_from_state(state, config):
-    from model_core.denoiser import FlowMDM
+    from model_core.network.denoiser import FlowMDM
     model = FlowMDM(config)
     model.load_state_dict(state)
     return model.eval()
 
 
 def test_official_checkpoint_attaches_clip_encoder_and_codec(tmp_path):
-    from model_core.codecs import BabelCodec, HumanMLCodec
+    from model_core.motion.codecs import BabelCodec, HumanMLCodec
     from model_core.text import ClipTextEncoder
     babel = load_model(write_official_checkpoint(tmp_path / "babel", tiny_config()))
     humanml = load_model(write_official_checkpoint(tmp_path / "hml", tiny_config(dataset="humanml")))
@@ -168,7 +168,7 @@ def test_bad_files_give_clear_errors(tmp_path):
 
 # ---- own format ------------------------------------------------------------------------------------------
 def test_own_format_round_trip_with_config_codec_and_train_state(tmp_path):
-    from model_core.codecs import BabelCodec
+    from model_core.motion.codecs import BabelCodec
     model = tiny_model(seed=5, dataset="procedural", rpe_horizon=6)
     model.codec = BabelCodec.from_stats(torch.linspace(-1, 1, 135), torch.linspace(0.5, 2, 135))
     optimizer = torch.optim.AdamW(model.parameters(), lr=1e-4)

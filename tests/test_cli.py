@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from model_factory import tiny_model, write_own_checkpoint
-from model_core import cli
-from model_core.codecs import BabelCodec
+from model_core.cli import compose as cli
+from model_core.motion.codecs import BabelCodec
 from model_core.text import LearnedTextConfig, LearnedTextEncoder
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -166,7 +166,7 @@ def test_a_failed_write_leaves_the_old_file_and_no_temporary(tmp_path, checkpoin
 
 
 def test_publish_without_overwrite_never_replaces_a_file_that_appeared_meanwhile(tmp_path):
-    from model_core.safe_output import OutputError, atomic_output
+    from model_core.cli.safe_output import OutputError, atomic_output
 
     out = tmp_path / "race.npz"
     with pytest.raises(OutputError, match="appeared while it was being written"):
@@ -178,7 +178,7 @@ def test_publish_without_overwrite_never_replaces_a_file_that_appeared_meanwhile
 
 
 def test_stale_temporaries_of_dead_writers_are_removed_and_live_ones_kept(tmp_path):
-    from model_core.safe_output import TEMP_TAG, remove_stale_temporaries
+    from model_core.cli.safe_output import TEMP_TAG, remove_stale_temporaries
 
     dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
     stale = tmp_path / f".scene{TEMP_TAG}{int(dead.stdout)}.blend"

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from model_factory import tiny_model, write_own_checkpoint
-from model_core import cli
-from model_core.codecs import BabelCodec
+from model_core.cli import compose as cli
+from model_core.motion.codecs import BabelCodec
 from model_core.text import LearnedTextConfig, LearnedTextEncoder
 
 TEXTS = ["walk forward", "turn left", "jump in place"]

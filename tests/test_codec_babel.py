@@ -5,8 +5,8 @@ import math
 import pytest
 import torch
 
-from model_core.codecs.babel import BabelCodec, features_from_motion
-from model_core.rotations import axis_angle_to_matrix, matrix_to_axis_angle
+from model_core.motion.codecs.babel import BabelCodec, features_from_motion
+from model_core.motion.rotations import axis_angle_to_matrix, matrix_to_axis_angle
 
 
 def random_smooth_motion(frames=40, batch=(), seed=0, dtype=torch.float64):

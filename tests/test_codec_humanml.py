@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from model_core.codecs.humanml import HumanMLCodec, features_from_joints, recover_from_ric, to_z_up
-from model_core.codecs.humanml_ik import qbetween, qrot
-from model_core.rotations import axis_angle_to_matrix
+from model_core.motion.codecs.humanml import HumanMLCodec, features_from_joints, recover_from_ric, to_z_up
+from model_core.motion.codecs.humanml_ik import qbetween, qrot
+from model_core.motion.rotations import axis_angle_to_matrix
 
 GOLDEN = Path(__file__).parent / "data" / "humanml3d_golden"
 FEATURE_GROUPS = {"root yaw velocity": (0, 1), "root xz velocity": (1, 3), "root height": (3, 4),

@@ -8,9 +8,9 @@ import torch
 
 from model_factory import tiny_model
 from model_core import composition as compose_module
-from model_core.codecs import BabelCodec, HumanMLCodec, to_z_up
+from model_core.motion.codecs import BabelCodec, HumanMLCodec, to_z_up
 from model_core.composition import Cancelled, Motion, compose, resolve_device
-from model_core.skeleton import default_skeleton, forward_kinematics
+from model_core.motion.skeleton import default_skeleton, forward_kinematics
 from model_core.text import LearnedTextConfig, LearnedTextEncoder
 
 SEGMENTS = [("walk forward", 36), ("jump in place", 30), ("wave the right hand", 40)]
@@ -176,7 +176,7 @@ def test_package_exports_the_public_api():
     assert model_core.compose is compose and model_core.Motion is Motion and model_core.Cancelled is Cancelled
 
 
-@pytest.mark.parametrize("module", ["model_core", "model_core.cli", "model_core.demo"])
+@pytest.mark.parametrize("module", ["model_core", "model_core.cli.compose", "model_core.demo"])
 def test_importing_the_package_does_not_import_torch(module):
     """The extension registers (and offers to install torch) before torch exists; the CLI rejects a bad
     timeline and the UI finds the bundled checkpoint without loading torch."""

@@ -7,7 +7,7 @@ import torch
 
 from model_core.corpus import ACTIONS, build_corpus, foot_skating, generate_clip, generate_sequence
 from model_core.corpus.poses import FPS, GRAVITY
-from model_core.skeleton import default_skeleton, forward_kinematics
+from model_core.motion.skeleton import default_skeleton, forward_kinematics
 
 FEET = [7, 8, 10, 11]
 GAITS = [name for name, spec in ACTIONS.items() if spec.gait]

@@ -5,11 +5,11 @@ import math
 import pytest
 import torch
 
-from model_core.config import FlowMDMConfig
-from model_core.denoiser import FlowMDM
-from model_core.fast_bf16 import prepare_bf16
-from model_core.positional import AbsoluteSinusoid, Rotary, apply_rotary, timestep_table
-from model_core.precision import resolve_precision
+from model_core.network.config import FlowMDMConfig
+from model_core.network.denoiser import FlowMDM
+from model_core.network.fast_bf16 import prepare_bf16
+from model_core.network.positional import AbsoluteSinusoid, Rotary, apply_rotary, timestep_table
+from model_core.network.precision import resolve_precision
 from model_factory import random_model, tiny_config, tiny_model
 
 torch.set_num_threads(1)
@@ -342,7 +342,7 @@ def test_prepared_plan_follows_weight_changes():
 def test_load_model_prepares_bf16_once(tmp_path):
     """load_model(precision=...) round trip: bf16 prepares the plan, fp32 does not, auto follows the CPU."""
     from model_core.checkpoint import load_model
-    from model_core.precision import cpu_has_native_bf16
+    from model_core.network.precision import cpu_has_native_bf16
     from model_factory import write_official_checkpoint
     path = write_official_checkpoint(tmp_path, FlowMDMConfig.tiny())
     plain, prepared = load_model(path), load_model(path, precision="bf16")

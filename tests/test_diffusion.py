@@ -3,7 +3,7 @@ import math
 import pytest
 import torch
 
-from model_core import diffusion
+from model_core.diffusion import schedules as diffusion
 
 
 def test_cosine_betas_follow_the_alpha_bar_ratio_and_clip_at_0999():

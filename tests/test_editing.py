@@ -7,13 +7,15 @@ import pytest
 import torch
 
 from model_factory import tiny_model
-from model_core import diffusion, editing, sampler
-from model_core.codecs import BabelCodec, HumanMLCodec
+from model_core import editing
+from model_core.diffusion import schedules as diffusion
+from model_core.diffusion import sampler
+from model_core.motion.codecs import BabelCodec, HumanMLCodec
 from model_core.composition import Cancelled, Motion, compose
 from model_core.editing import EditError, continue_from, plan_edit, regenerate
-from model_core.inpainting import KnownFeatures, inpainted
-from model_core.path_features import PathConstraint, humanml_path
-from model_core.paths import positions_along, validate_path
+from model_core.diffusion.inpainting import KnownFeatures, inpainted
+from model_core.motion.path_features import PathConstraint, humanml_path
+from model_core.motion.paths import positions_along, validate_path
 from model_core.text import LearnedTextConfig, LearnedTextEncoder
 
 SEGMENTS = [("walk forward", 40), ("jump in place", 36), ("wave the right hand", 40), ("squat", 36)]
@@ -243,7 +245,7 @@ def test_humanml_path_channels_decode_to_the_path():
     assert project is not None
     x0 = torch.where(weight > 0, known, codec.normalize(torch.zeros(60, 263)))
     x0 = project(torch.randn(1, 60, 263) * 0 + x0[None])[0]
-    from model_core.codecs import to_z_up
+    from model_core.motion.codecs import to_z_up
     root = to_z_up(codec.recover_joints(x0))[:, 0, :2].numpy()
     travelled = root[20:60] - root[19]
     np.testing.assert_allclose(travelled, positions_along(path, 40), atol=1e-4)

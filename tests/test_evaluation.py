@@ -5,15 +5,15 @@ import pytest
 import torch
 
 from model_factory import tiny_model, write_own_checkpoint
-from model_core import evaluate_demo
-from model_core.codecs import BabelCodec
+from model_core.evaluation import demo as evaluate_demo
+from model_core.motion.codecs import BabelCodec
 from model_core.corpus.actions import ACTIONS
 from model_core.corpus.generate import generate_clip
 from model_core.evaluation.features import FEATURE_NAMES, NearestNeighbourClassifier, motion_features
 from model_core.evaluation.reference import labelled_clips
 from model_core.evaluation.scenarios import HELD_OUT_CLIP_SEED, LIBRARY_SEED, held_out_compositions
 from model_core.evaluation.transitions import smoothness, transition_windows
-from model_core.metrics import jerk_curve
+from model_core.motion.metrics import jerk_curve
 from model_core.text.learned import LearnedTextConfig, LearnedTextEncoder
 
 

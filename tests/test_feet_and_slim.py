@@ -5,9 +5,9 @@ import torch
 
 from model_core.checkpoint import load_checkpoint, read_train_state, train_state_path
 from model_core.composition import compose
-from model_core.config import FlowMDMConfig
-from model_core.denoiser import FlowMDM
-from model_core.diffusion import official_schedule
+from model_core.network.config import FlowMDMConfig
+from model_core.network.denoiser import FlowMDM
+from model_core.diffusion.schedules import official_schedule
 from model_core.text.learned import LearnedTextConfig, LearnedTextEncoder
 from model_core.training.__main__ import main as train_main
 from model_core.training.data import collate

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 import torch
 
-from model_core.metrics import JERK_REFERENCE, area_under_jerk, jerk_curve, peak_jerk, per_joint_jerk
+from model_core.motion.metrics import JERK_REFERENCE, area_under_jerk, jerk_curve, peak_jerk, per_joint_jerk
 
 
 def cubic_motion(frames, coefficients):

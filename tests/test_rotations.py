@@ -3,7 +3,7 @@ import math
 import pytest
 import torch
 
-from model_core import rotations as rot
+from model_core.motion import rotations as rot
 
 
 def random_rotations(n: int, seed: int = 0, dtype=torch.float64) -> torch.Tensor:

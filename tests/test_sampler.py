@@ -3,8 +3,12 @@ import threading
 import pytest
 import torch
 
-from model_core import diffusion, guidance, sampler
-from model_core.guidance import GuidedDenoiser
+from model_core.diffusion import schedules as diffusion
+
+from model_core.diffusion import guidance
+
+from model_core.diffusion import sampler
+from model_core.diffusion.guidance import GuidedDenoiser
 
 
 class RecordingDenoiser:
@@ -147,7 +151,7 @@ CPUINFO_PLAIN = "processor : 0\nflags\t\t: fpu sse avx2\n"
 
 
 def test_auto_precision_picks_bf16_only_on_cpus_with_native_bf16():
-    from model_core.precision import resolve_precision
+    from model_core.network.precision import resolve_precision
     assert resolve_precision("auto", "cpu", cpuinfo=CPUINFO_AMX).name == "bf16"
     assert resolve_precision("auto", "cpu", cpuinfo=CPUINFO_PLAIN).name == "fp32"
     assert resolve_precision("fp32", "cpu", cpuinfo=CPUINFO_AMX).name == "fp32"
@@ -159,7 +163,7 @@ def test_auto_precision_picks_bf16_only_on_cpus_with_native_bf16():
 
 
 def test_bf16_autocast_runs_the_network_in_bf16_and_keeps_the_chain_fp32():
-    from model_core.precision import resolve_precision
+    from model_core.network.precision import resolve_precision
     layer = torch.nn.Linear(5, 5)
     seen = []
 

@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 import torch
 
-from model_core import rotations as rot
-from model_core.skeleton import (
+from model_core.motion import rotations as rot
+from model_core.motion.skeleton import (
     SMPL_JOINT_NAMES, SMPL_PARENTS, Skeleton, default_skeleton, forward_kinematics, inverse_kinematics,
     load_smpl_skeleton,
 )
-from model_core.smpl_file import read_smpl_model
+from model_core.motion.smpl_file import read_smpl_model
 
 
 def random_local_rotations(shape, seed, max_angle=math.pi, dtype=torch.float64):

@@ -7,11 +7,11 @@ import pytest
 import torch
 
 from model_core.checkpoint import load_checkpoint
-from model_core.codecs.babel import BabelCodec
-from model_core.config import FlowMDMConfig
-from model_core.denoiser import FlowMDM
-from model_core.diffusion import official_schedule
-from model_core.rotations import axis_angle_to_matrix
+from model_core.motion.codecs.babel import BabelCodec
+from model_core.network.config import FlowMDMConfig
+from model_core.network.denoiser import FlowMDM
+from model_core.diffusion.schedules import official_schedule
+from model_core.motion.rotations import axis_angle_to_matrix
 from model_core.text.learned import LearnedTextConfig, LearnedTextEncoder
 from model_core.training.babel_data import babel_dataset, chains, contiguous_durations, label_segments
 from model_core.training.data import MotionDataset, MotionSample, collate

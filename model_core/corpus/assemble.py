@@ -14,8 +14,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from ..rotations import quaternion_multiply, quaternion_to_matrix
-from ..skeleton import Skeleton, default_skeleton, forward_kinematics
+from ..motion.rotations import quaternion_multiply, quaternion_to_matrix
+from ..motion.skeleton import Skeleton, default_skeleton, forward_kinematics
 from .poses import ANKLE, FOOT, HIP, KNEE, NUM_JOINTS, ClipProgram
 
 FEET = (ANKLE["left"], ANKLE["right"], FOOT["left"], FOOT["right"])

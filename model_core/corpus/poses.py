@@ -20,7 +20,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from ..skeleton import default_skeleton
+from ..motion.skeleton import default_skeleton
 
 FPS = 30
 GRAVITY = 9.81  # m/s^2, for ballistic jumps

@@ -1,6 +1,6 @@
 """`python -m model_core.evaluation`: the demo model's evaluation (same as `python -m model_core.evaluate_demo`)."""
 import sys
 
-from ..evaluate_demo import main
+from .demo import main
 
 sys.exit(main())

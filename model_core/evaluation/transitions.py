@@ -12,7 +12,7 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from ..metrics import area_under_jerk, jerk_curve, peak_jerk
+from ..motion.metrics import area_under_jerk, jerk_curve, peak_jerk
 
 TRANSITION_FRAMES = 30
 

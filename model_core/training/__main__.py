@@ -15,8 +15,8 @@ import torch
 from .. import demo
 from ..checkpoint import load_checkpoint, read_train_state, train_state_path
 from ..corpus.phrases import PHRASINGS, split_words
-from ..config import FlowMDMConfig
-from ..denoiser import FlowMDM
+from ..network.config import FlowMDMConfig
+from ..network.denoiser import FlowMDM
 from ..text import build_text_encoder
 from ..text.learned import LearnedTextConfig, LearnedTextEncoder
 from .loop import TrainConfig, train

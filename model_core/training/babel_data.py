@@ -15,8 +15,8 @@ from pathlib import Path
 
 import torch
 
-from ..codecs.babel import BabelCodec
-from ..rotations import axis_angle_to_matrix
+from ..motion.codecs.babel import BabelCodec
+from ..motion.rotations import axis_angle_to_matrix
 from .data import MotionDataset, MotionSample
 
 TRANSITION = "transition"

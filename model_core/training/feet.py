@@ -15,9 +15,9 @@ from functools import lru_cache
 import torch
 from torch import Tensor
 
-from ..codecs.babel import NUM_JOINTS, motion_from_features
 from ..corpus.quality import CONTACT_HEIGHT, FOOT_JOINTS
-from ..skeleton import Skeleton, default_skeleton, forward_kinematics
+from ..motion.codecs.babel import NUM_JOINTS, motion_from_features
+from ..motion.skeleton import Skeleton, default_skeleton, forward_kinematics
 
 PLANTED_SPEED = 0.1  # m/s: a training foot joint moving faster than this is not planted
 

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..codecs.humanml import HumanMLCodec
+from ..motion.codecs.humanml import HumanMLCodec
 from .data import MotionDataset, MotionSample
 
 FPS = 20

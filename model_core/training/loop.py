@@ -15,7 +15,7 @@ from typing import Callable
 import torch
 
 from ..checkpoint import save_checkpoint
-from ..diffusion import official_schedule, q_sample
+from ..diffusion.schedules import official_schedule, q_sample
 from .data import Batch, MotionDataset
 from .feet import foot_contact_loss, velocity_loss
 

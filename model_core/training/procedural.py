@@ -3,8 +3,8 @@ from __future__ import annotations
 
 import torch
 
-from ..codecs.babel import BabelCodec, features_from_motion
 from ..corpus.generate import build_corpus
+from ..motion.codecs.babel import BabelCodec, features_from_motion
 from .data import MotionDataset, MotionSample
 
 # Joints that never move in the corpus have std 0; a floor keeps their normalised values finite.

@@ -19,7 +19,7 @@ from ..rotations import (axis_angle_to_matrix, matrix_to_axis_angle, matrix_to_r
 FEATURE_DIM = 135
 NUM_JOINTS = 22
 STD_EPSILON = 1e-12  # as TEACH's normalisation: keeps a zero std from dividing by zero
-_BUNDLED_STATS = Path(__file__).resolve().parent.parent / "data" / "babel_rfeats_stats.json"
+_BUNDLED_STATS = Path(__file__).resolve().parents[2] / "data" / "babel_rfeats_stats.json"
 
 
 def _check_last_dim(features: Tensor, what: str) -> None:

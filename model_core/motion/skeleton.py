@@ -13,22 +13,15 @@ from pathlib import Path
 import torch
 from torch import Tensor
 
+from .joints import NUM_BODY_JOINTS, SMPL_JOINT_NAMES, SMPL_PARENTS  # also the skeleton's names
 from .rotations import rotation_between
-
-SMPL_JOINT_NAMES = (
-    "pelvis", "left_hip", "right_hip", "spine1", "left_knee", "right_knee", "spine2", "left_ankle",
-    "right_ankle", "spine3", "left_foot", "right_foot", "neck", "left_collar", "right_collar", "head",
-    "left_shoulder", "right_shoulder", "left_elbow", "right_elbow", "left_wrist", "right_wrist",
-    "left_hand", "right_hand",
-)
-SMPL_PARENTS = (-1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18, 19, 20, 21)
-NUM_BODY_JOINTS = 22  # what FlowMDM's models use: SMPL's 24 without the two hand joints
+from .smpl_file import model_joint_names, read_smpl_model
 
 # SMPL-H / SMPL-X have finger joints instead of SMPL's single hand joint. SMPL's hand joint sits in
 # the palm near the knuckles, so we place it at the mean of the four finger roots (thumb excluded).
 HAND_KNUCKLES = ("index1", "middle1", "ring1", "pinky1")
 
-DEFAULT_REST_JOINTS = Path(__file__).resolve().parent / "data" / "smplx_male_rest_joints.json"
+DEFAULT_REST_JOINTS = Path(__file__).resolve().parents[1] / "data" / "smplx_male_rest_joints.json"
 
 
 @dataclass
@@ -93,8 +86,6 @@ def default_skeleton() -> Skeleton:
 
 def load_smpl_skeleton(path) -> Skeleton:
     """24 joints (J_regressor @ v_template) from a user's SMPL / SMPL-H / SMPL-X .pkl or .npz file."""
-    from .smpl_file import model_joint_names, read_smpl_model  # smpl_file imports this module
-
     model = read_smpl_model(path)
     joints = torch.from_numpy(model["J_regressor"] @ model["v_template"]).to(torch.float32)
     return smpl_skeleton_from_joints(model_joint_names(joints.shape[0], path), joints)

@@ -10,9 +10,9 @@ from typing import Callable, Protocol
 
 import torch
 
-from . import diffusion
-from .diffusion import Schedule
 from .guidance import Denoiser
+from .schedules import ddim_step, ddpm_step
+from .schedules import Schedule
 
 Callback = Callable[[int, int], None]   # (steps done, total), after every step
 NoiseSampler = Callable[[torch.Tensor], torch.Tensor]   # x → fresh N(0, 1) noise shaped like x
@@ -59,7 +59,7 @@ def sample_ddpm(denoise: Denoiser, x_T: torch.Tensor, schedule: Schedule,
     x, total = x_T, schedule.num_steps
     for done, index in enumerate(reversed(range(total)), start=1):
         x0_hat = denoise(x, int(schedule.timesteps[index]))
-        x = diffusion.ddpm_step(schedule, x0_hat, x, index, None if index == 0 else noise(x))
+        x = ddpm_step(schedule, x0_hat, x, index, None if index == 0 else noise(x))
         if callback is not None:
             callback(done, total)
     return x
@@ -74,7 +74,7 @@ def sample_ddim(denoise: Denoiser, x_T: torch.Tensor, schedule: Schedule,
     x, total = x_T, schedule.num_steps
     for done, index in enumerate(reversed(range(total)), start=1):
         x0_hat = denoise(x, int(schedule.timesteps[index]))
-        x = diffusion.ddim_step(schedule, x0_hat, x, index)
+        x = ddim_step(schedule, x0_hat, x, index)
         if callback is not None:
             callback(done, total)
     return x

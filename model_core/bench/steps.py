@@ -22,15 +22,15 @@ from pathlib import Path
 
 import torch
 
-from .diffusion import chain_schedule
-from .config import FlowMDMConfig
-from .denoiser import FlowMDM
-from .fast_bf16 import prepare_bf16
-from .precision import resolve_precision
-from .bench_editing import print_editing_table
-from .guidance import guided_x0, uses_absolute
+from ..diffusion.guidance import guided_x0, uses_absolute
+from ..diffusion.schedules import chain_schedule
+from ..network.config import FlowMDMConfig
+from ..network.denoiser import FlowMDM
+from ..network.fast_bf16 import prepare_bf16
+from ..network.precision import resolve_precision
+from .editing import print_editing_table
 
-SCENARIOS = Path(__file__).resolve().parent / "data" / "scenarios"
+SCENARIOS = Path(__file__).resolve().parents[1] / "data" / "scenarios"
 NAIVE_TIMED_ONCE_ABOVE = 4000  # frames
 DEMOS = (("babel", "composition_babel.json", 100), ("humanml", "composition_humanml.json", 150))
 
@@ -341,6 +341,3 @@ def main(argv: list[str] | None = None) -> None:
     else:
         run(args.quick, args.profile, humanml=not args.babel_only)
 
-
-if __name__ == "__main__":
-    main()

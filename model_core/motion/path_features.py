@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from .inpainting import KnownFeatures
+from ..diffusion.inpainting import KnownFeatures
 from .paths import positions_along, validate_path
 from .rotations import matrix_to_rotation_6d_rows, rotation_6d_rows_to_matrix
 

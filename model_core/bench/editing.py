@@ -11,11 +11,11 @@ import time
 
 import torch
 
-from .checkpoint import load_model
-from .composition import compose
-from .corpus.actions import ACTIONS
-from .demo import DEMO_CHECKPOINT
-from .editing import regenerate
+from ..checkpoint import load_model
+from ..composition import compose
+from ..corpus.actions import ACTIONS
+from ..demo import DEMO_CHECKPOINT
+from ..editing import regenerate
 
 STRIP_SECONDS = 3.0
 

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .skeleton import NUM_BODY_JOINTS, SMPL_JOINT_NAMES
+from .joints import NUM_BODY_JOINTS, SMPL_JOINT_NAMES
 
 ARRAY_KEYS = ("v_template", "f", "weights", "J_regressor", "kintree_table", "shapedirs", "posedirs")
 FINGERS = tuple(f"{finger}{k}" for finger in ("index", "middle", "pinky", "ring", "thumb") for k in (1, 2, 3))

@@ -11,8 +11,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from .base import FeatureCodec
 from ..rotations import matrix_to_rotation_6d_cols, quaternion_apply, quaternion_to_matrix
+from .base import FeatureCodec
 from .humanml_ik import (FACE_JOINTS, TARGET_BONE_LENGTHS, TARGET_OFFSETS, bone_lengths, forward_kinematics,
                          inverse_kinematics, qbetween, qinv, qmul, qrot)
 
@@ -21,7 +21,7 @@ NUM_JOINTS = 22
 FOOT_CONTACT_THRESHOLD = 0.002  # squared metres per 1/20 s
 LEFT_FOOT, RIGHT_FOOT = (7, 10), (8, 11)
 LEG_BONES = (5, 8)  # right knee and right ankle bones set the retargeting scale
-_DATA = Path(__file__).resolve().parent.parent / "data"
+_DATA = Path(__file__).resolve().parents[2] / "data"
 
 
 def _check_features(features: Tensor, what: str) -> None:

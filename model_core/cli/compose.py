@@ -9,10 +9,10 @@ import sys
 import warnings
 from pathlib import Path
 
-from .cli_options import add_sampling_arguments
-from .demo import DEMO_CHECKPOINT
+from ..demo import DEMO_CHECKPOINT
+from ..timeline import load_timeline
+from .options import add_sampling_arguments
 from .safe_output import atomic_output, check_output
-from .timeline import load_timeline
 
 
 def default_checkpoint() -> Path:
@@ -82,7 +82,7 @@ def _save(motion, args: argparse.Namespace) -> None:
 
 def load_previous_motion(path: Path):
     """OLD.npz as a Motion, or a one-line error naming what is wrong with it."""
-    from .composition import Motion
+    from ..composition import Motion
 
     if not path.is_file():
         raise ValueError(f"{path}: no such file; give the .npz an earlier compose wrote")
@@ -118,8 +118,8 @@ def run_compose(args: argparse.Namespace) -> None:
 
     from tqdm import tqdm
 
-    from .checkpoint import load_model
-    from .composition import compose, resolve_device
+    from ..checkpoint import load_model
+    from ..composition import compose, resolve_device
 
     device = resolve_device(args.device)
     checkpoint = args.checkpoint if args.checkpoint is not None else default_checkpoint()
@@ -134,7 +134,7 @@ def run_compose(args: argparse.Namespace) -> None:
             bar.update(step - bar.n)
 
         if args.source is not None:
-            from .editing import check_previous, plan_edit, regenerate
+            from ..editing import check_previous, plan_edit, regenerate
 
             check_previous(model, previous)
             plan = plan_edit(previous, segments, args.regenerate, timeline.paths)
@@ -142,7 +142,7 @@ def run_compose(args: argparse.Namespace) -> None:
                   f"regenerated strips: {format_strip_indices(plan.regenerated)}")
             motion = regenerate(model, previous, segments, strips=args.regenerate, progress=progress, **options)
         elif args.continue_from is not None:
-            from .editing import continue_from
+            from ..editing import continue_from
 
             motion = continue_from(model, previous, segments, at_frame=args.at_frame, progress=progress, **options)
             print(f"kept {len(motion.lengths) - len(segments)} strip(s) of {previous_path.name}; "
