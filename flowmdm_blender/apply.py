@@ -13,7 +13,7 @@ import bpy
 import numpy as np
 
 from . import keyframes, takes, trajectories
-from .armature import (ARMATURE_NAME, RX90, add_proxy_body, add_smpl_mesh_from_file, build_smpl_armature,
+from .armature import (ARMATURE_NAME, add_proxy_body, add_smpl_mesh_from_file, build_smpl_armature,
                        find_armature, skeleton_of)
 from .engine import submodule
 from .properties import scene_fps
@@ -75,9 +75,9 @@ def apply_motion(scene: bpy.types.Scene, motion, *, seed: int | None, skeleton=N
         import torch
         joints = submodule("skeleton").forward_kinematics(
             skeleton, torch.from_numpy(sampled.rotmats()), torch.from_numpy(sampled.translation), include_hands=True)
-        # model_core's world is Rx90 · armature space; the armature may have been moved since.
+        # model_core's world is armature space; the armature may have been moved since.
         mw = np.array(ob.matrix_world)
-        world = joints.numpy() @ RX90 @ mw[:3, :3].T + mw[:3, 3]
+        world = joints.numpy() @ mw[:3, :3].T + mw[:3, 3]
         trajectories.build_trajectories(scene, world)
         show_attribute_colors()
     else:

@@ -1,24 +1,23 @@
-"""The SMPL armature: bones that take model_core's rotations as they are.
+"""The SMPL armature: bones along the limbs, standing in Blender's Z-up world.
 
-Every bone has its head at a rest joint and its tail along +Y with roll 0, so every rest matrix is
-the identity and a local SMPL rotation goes straight into ``rotation_quaternion``. The rest joints are
-in the Y-up SMPL template frame; the armature object is rotated +90° about X to stand upright in
-Blender's Z-up world. The pose conventions that follow from this (pelvis rotation Rx(−90°)·G, pelvis
-location) live in ``PELVIS_CORRECTION`` / ``pelvis_location`` so the keyframe writer and the tests share one definition.
+Each bone's head is at its rest joint (the Y-up template turned upright by Rx90 and lifted so the
+lowest joint sits on the floor), its tail at its child joint (the spine child where there are
+several; a leaf continues its parent's direction; the root, the pelvis, points straight up) and its roll puts the bone's Z axis forward (−Y,
+the way the character faces) or, for bones that point forward themselves (the feet), up. The object
+keeps an identity transform, so armature space is model_core's world; ``pose_space`` converts the
+model's rotations to these bones' rest orientations.
 """
 from __future__ import annotations
 
-import math
-
 import bpy
 import numpy as np
+from mathutils import Vector
 
 from .engine import submodule
+from .pose_space import RX90, PoseSpace
 
 ARMATURE_NAME = "FlowMDM SMPL"
-TAIL_MIN, TAIL_MAX, LEAF_TAIL = 0.03, 0.25, 0.06
-# Rx(+90°): the armature object's rotation, taking the Y-up template into the Z-up world.
-RX90 = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+TAIL_MIN, LEAF_TAIL = 0.03, 0.08
 
 
 def as_numpy(x) -> np.ndarray:
@@ -28,29 +27,54 @@ def as_numpy(x) -> np.ndarray:
     return np.asarray(x, dtype=np.float64)
 
 
-# Pelvis pose-bone rotation R for a Z-up global orientation G: Blender's world orientation of the
-# pelvis is Rx90 · R (object, then bone), model_core's is G (already Z-up), so R = Rx(−90°) · G.
-# As a quaternion (w, x, y, z), applied on the left.
-PELVIS_CORRECTION = np.array([np.cos(-np.pi / 4), np.sin(-np.pi / 4), 0.0, 0.0])
+def rest_heads(rest: np.ndarray) -> np.ndarray:
+    """Armature-space bone heads [J,3] for template rest joints: upright, lowest joint at z = 0."""
+    heads = rest @ RX90.T
+    return heads - [0.0, 0.0, heads[:, 2].min()]
 
 
-def pelvis_location(translation: np.ndarray, rest_pelvis: np.ndarray) -> np.ndarray:
-    """Pelvis pose-bone location [T,3] for a root translation t [T,3].
-
-    model_core: world pelvis = rest[0] + t. Blender: world = Rx90 · (rest[0] + loc), since with an
-    identity rest the bone's space is the armature's. So loc = Rx90ᵀ · (rest[0] + t) − rest[0].
-    """
-    return (rest_pelvis + translation) @ RX90 - rest_pelvis  # row-vector form of Rx90ᵀ · v
+def _main_child(j: int, names: list[str], parents: list[int]) -> int | None:
+    """The child a bone points at: the one that is not left/right (the spine), else the first."""
+    children = [c for c, p in enumerate(parents) if p == j]
+    central = [c for c in children if not names[c].lower().startswith(("left", "right"))]
+    return (central or children or [None])[0]
 
 
-def _tail_lengths(rest: np.ndarray, parents: list[int]) -> np.ndarray:
-    """Bone display length: distance to the first child, clipped; a fixed length for leaves."""
-    lengths = np.full(len(parents), LEAF_TAIL)
-    for j in range(len(parents) - 1, -1, -1):
-        children = [c for c, p in enumerate(parents) if p == j]
-        if children:
-            lengths[j] = np.clip(np.linalg.norm(rest[children[0]] - rest[j]), TAIL_MIN, TAIL_MAX)
-    return lengths
+def bone_tails(heads: np.ndarray, names: list[str], parents: list[int]) -> np.ndarray:
+    tails = np.empty_like(heads)
+    for j in range(len(names)):
+        child = _main_child(j, names, parents)
+        if parents[j] < 0:  # the root stands straight up: its location keys stay world-aligned
+            direction = np.array([0.0, 0.0, 1.0])
+            length = heads[child, 2] - heads[j, 2] if child is not None else LEAF_TAIL
+        elif child is not None:
+            direction, length = heads[child] - heads[j], np.linalg.norm(heads[child] - heads[j])
+        else:
+            direction = heads[j] - heads[parents[j]] if parents[j] >= 0 else np.array([0.0, 0.0, 1.0])
+            length = LEAF_TAIL
+        tails[j] = heads[j] + direction / np.linalg.norm(direction) * max(length, TAIL_MIN)
+    return tails
+
+
+def roll_reference(direction: np.ndarray) -> Vector:
+    """Where the bone's Z axis should point: forward (−Y), or up for a bone that points forward."""
+    direction = direction / np.linalg.norm(direction)
+    return Vector((0.0, 0.0, 1.0)) if abs(direction[1]) > 0.7 else Vector((0.0, -1.0, 0.0))
+
+
+def pose_space(ob: bpy.types.Object) -> PoseSpace:
+    """The armature's fixed pose conversion (bone rest orientations from its data)."""
+    names = list(ob["flowmdm_joint_names"])
+    bones = ob.data.bones
+    rest = np.array([np.array(bones[n].matrix_local)[:3, :3] for n in names])
+    return PoseSpace(rest, np.array(bones[names[0]].head_local), rest_joints_of(ob)[0])
+
+
+def template_to_armature(ob: bpy.types.Object, points: np.ndarray) -> np.ndarray:
+    """Template-frame rest points [N,3] (mesh vertices) into the armature's rest space."""
+    rest = rest_joints_of(ob)
+    lift = np.array(ob.data.bones[ob["flowmdm_joint_names"][0]].head_local) - RX90 @ rest[0]
+    return np.asarray(points, float) @ RX90.T + lift
 
 
 def _target_collection(where) -> bpy.types.Collection:
@@ -68,8 +92,6 @@ def build_smpl_armature(where, skeleton=None, name: str = ARMATURE_NAME) -> bpy.
     data = bpy.data.armatures.new(name)
     ob = bpy.data.objects.new(name, data)
     _target_collection(where).objects.link(ob)
-    ob.rotation_mode = "XYZ"
-    ob.rotation_euler = (math.pi / 2, 0.0, 0.0)
     ob["flowmdm_rest_joints"] = rest.ravel().tolist()
     ob["flowmdm_joint_names"] = names
 
@@ -80,13 +102,13 @@ def build_smpl_armature(where, skeleton=None, name: str = ARMATURE_NAME) -> bpy.
     view_layer.objects.active = ob
     bpy.ops.object.mode_set(mode="EDIT")
     try:
-        lengths = _tail_lengths(rest, parents)
+        heads = rest_heads(rest)
+        tails = bone_tails(heads, names, parents)
         bones = []
         for j, bone_name in enumerate(names):
             bone = data.edit_bones.new(bone_name)
-            bone.head = rest[j]
-            bone.tail = rest[j] + np.array([0.0, lengths[j], 0.0])
-            bone.roll = 0.0
+            bone.head, bone.tail = Vector(heads[j]), Vector(tails[j])
+            bone.align_roll(roll_reference(tails[j] - heads[j]))
             bone.use_connect = False
             if parents[j] >= 0:
                 bone.parent = bones[parents[j]]
@@ -150,14 +172,14 @@ def add_smpl_mesh(armature: bpy.types.Object, smpl_model: dict, name: str = "Flo
     """Skin the SMPL template mesh to ``armature`` (linear blend skinning, one vertex group per bone).
 
     ``smpl_model`` is what ``model_core.smpl_file.read_smpl_model`` returns (``v_template`` [V,3],
-    ``f`` [F,3], ``weights`` [V,J]). The mesh is parented to the armature without offset, so its
-    template-frame vertices sit on the identity-rest bones. No pose or shape blend shapes: Blender's
+    ``f`` [F,3], ``weights`` [V,J]). The mesh is parented to the armature without offset, its
+    template-frame vertices carried into the armature's rest space. No pose or shape blend shapes: Blender's
     armature modifier is plain linear blend skinning.
     """
     missing = [key for key in ("v_template", "f", "weights") if key not in smpl_model]
     if missing:
         raise ValueError(f"The SMPL model has no {missing}: a body mesh needs faces and skinning weights")
-    verts = as_numpy(smpl_model["v_template"])
+    verts = template_to_armature(armature, as_numpy(smpl_model["v_template"]))
     faces = np.asarray(smpl_model["f"], dtype=np.int64)
     weights = smpl_bone_weights(smpl_model["weights"])
     mesh = bpy.data.meshes.new(name)
@@ -219,7 +241,7 @@ def add_proxy_body(armature: bpy.types.Object, name: str = PROXY_NAME) -> bpy.ty
         verts.append(v)
         faces.extend(tuple(int(i) + offset for i in face) for face in f)
     mesh = bpy.data.meshes.new(name)
-    mesh.from_pydata(np.concatenate(verts).tolist(), [], faces)
+    mesh.from_pydata(template_to_armature(armature, np.concatenate(verts)).tolist(), [], faces)
     mesh.update()
     ob = bpy.data.objects.new(name, mesh)
     for collection in armature.users_collection:

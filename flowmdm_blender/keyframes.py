@@ -15,7 +15,7 @@ import bpy
 import numpy as np
 
 from . import action_compat
-from .armature import PELVIS_CORRECTION, as_numpy, pelvis_location, rest_joints_of
+from .armature import as_numpy, pose_space
 from .engine import submodule
 
 BODY_JOINTS = 22
@@ -90,32 +90,18 @@ def sample_motion(motion, skeleton, target_fps: float, frame_start: int) -> Samp
                          quaternions=slerp_series(quats, times), translation=lerp_series(translation, times))
 
 
-def _quaternion_left_multiply(p: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """p ⊗ q for a fixed p [4] and a series q [...,4]."""
-    w1, x1, y1, z1 = p
-    w2, x2, y2, z2 = np.moveaxis(q, -1, 0)
-    return np.stack([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-                     w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-                     w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2], axis=-1)
-
-
-def pose_channels(sampled: SampledMotion, rest: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Pose-bone quaternions [K,22,4] and pelvis location [K,3] for the identity-rest armature."""
-    quats = sampled.quaternions.copy()
-    # Rx(−90°) · G on the pelvis; a fixed left factor keeps the series sign-continuous.
-    quats[:, 0] = _quaternion_left_multiply(PELVIS_CORRECTION, quats[:, 0])
-    return quats, pelvis_location(sampled.translation, rest[0])
+def pose_channels(ob: bpy.types.Object, sampled: SampledMotion) -> tuple[np.ndarray, np.ndarray]:
+    """Pose-bone quaternions [K,22,4] and pelvis location [K,3] for the armature's bones."""
+    return pose_space(ob).to_pose(sampled.quaternions, sampled.translation)
 
 
 def write_pose_action(ob: bpy.types.Object, action: bpy.types.Action, sampled: SampledMotion) -> int:
-    """Key every scene frame of the 22 body bones (hands held at identity) and the pelvis location.
+    """Key every scene frame of the 22 body bones (hands held at rest) and the pelvis location.
 
     ``action`` must be assigned to ``ob``. Returns the number of keys written.
     """
-    rest = rest_joints_of(ob)
     names = list(ob["flowmdm_joint_names"])
-    quats, location = pose_channels(sampled, rest)
+    quats, location = pose_channels(ob, sampled)
     frames, n_keys = sampled.frames, 0
     identity = np.array([1.0, 0.0, 0.0, 0.0])
     for j, bone in enumerate(names):

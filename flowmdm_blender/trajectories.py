@@ -14,7 +14,7 @@ import bpy
 import numpy as np
 
 from . import action_compat
-from .armature import as_numpy, skeleton_of
+from .armature import as_numpy, pose_space, skeleton_of
 from .engine import submodule
 from .jerk_colors import BASE_COLORS, jerk_colors
 
@@ -175,8 +175,8 @@ def armature_joints(ob: bpy.types.Object, frame_start: int, frame_end: int) -> n
         values = curve(f'pose.bones["{names[0]}"].location', c)
         if values is not None:
             location[:, c] = values
+    quats, location = pose_space(ob).to_smpl(quats, location)  # pose bones → model_core's pose
     rotmats = submodule("rotations").quaternion_to_matrix(torch.from_numpy(quats))
-    # Armature space = FK with the pose bones' own rotations and the pelvis location as translation.
     local = submodule("skeleton").forward_kinematics(skeleton_of(ob), rotmats, torch.from_numpy(location)).numpy()
     mw = np.array(ob.matrix_world)
     return local @ mw[:3, :3].T + mw[:3, 3]

@@ -6,6 +6,9 @@ from model_core import rotations, skeleton as sk
 from model_core.composition import Motion
 
 RX90 = torch.tensor([np.pi / 2, 0.0, 0.0], dtype=torch.float64)
+# Root translation height that puts the default skeleton's feet on the floor, as generated motions
+# have it (its pelvis rests 0.98 m above its lowest joint).
+STANDING = 0.97
 
 
 def synthetic_motion(frames=90, seed=0, fps=30.0, lengths=None, spin=True) -> Motion:
@@ -20,7 +23,7 @@ def synthetic_motion(frames=90, seed=0, fps=30.0, lengths=None, spin=True) -> Mo
     turn = rotations.axis_angle_to_matrix(torch.from_numpy(np.stack([0 * yaw, 0 * yaw, yaw], -1)))
     local[:, 0] = turn @ rotations.axis_angle_to_matrix(RX90) @ local[:, 0]  # Z-up, as Babel
     translation = torch.from_numpy(np.stack([np.linspace(0, 2, frames), 0.3 * np.sin(t[:, 0, 0]),
-                                             0.05 * np.cos(3 * t[:, 0, 0])], -1))
+                                             STANDING + 0.05 * np.cos(3 * t[:, 0, 0])], -1))
     joints = sk.forward_kinematics(sk.default_skeleton(), local, translation)
     lengths = lengths or [frames // 3, frames // 3, frames - 2 * (frames // 3)]
     texts = [f"segment {i}" for i in range(len(lengths))]

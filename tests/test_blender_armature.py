@@ -29,15 +29,11 @@ def _random_pose(rng, frames=4, joints=22):
 
 
 def _set_pose(ob, rotmats, translation, frame):
-    rest = armature.rest_joints_of(ob)
-    quats = rotations.matrix_to_quaternion(rotmats[frame]).numpy()
+    quats = rotations.matrix_to_quaternion(rotmats[frame : frame + 1]).numpy()
+    pose, location = armature.pose_space(ob).to_pose(quats, translation[frame : frame + 1].numpy())
     for j, name in enumerate(sk.SMPL_JOINT_NAMES[:22]):
-        q = quats[j]
-        if j == 0:
-            q = (torch.from_numpy(armature.PELVIS_CORRECTION)[None], torch.from_numpy(q)[None])
-            q = rotations.quaternion_multiply(*q)[0].numpy()
-        ob.pose.bones[name].rotation_quaternion = q
-    ob.pose.bones["pelvis"].location = armature.pelvis_location(translation[frame].numpy(), rest[0])
+        ob.pose.bones[name].rotation_quaternion = pose[0, j]
+    ob.pose.bones["pelvis"].location = location[0]
     bpy.context.view_layer.update()
 
 
@@ -47,16 +43,35 @@ def _world_heads(ob):
     return heads @ mw[:3, :3].T + mw[:3, 3]
 
 
-def test_bones_follow_smpl_names_parents_and_identity_rest(empty_scene):
+def test_bones_lie_along_the_limbs_on_an_unrotated_object(empty_scene):
     skel = sk.default_skeleton()
     ob = armature.build_smpl_armature(empty_scene, skel)
+    np.testing.assert_allclose(np.array(ob.matrix_world), np.eye(4), atol=1e-9)
     assert sorted(b.name for b in ob.data.bones) == sorted(sk.SMPL_JOINT_NAMES)
+    rest = skel.rest_joints.numpy()
+    upright = rest @ np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]]).T  # template Y-up → Z-up
     for j, name in enumerate(sk.SMPL_JOINT_NAMES):
         bone = ob.data.bones[name]
         parent = sk.SMPL_PARENTS[j]
         assert (bone.parent.name if bone.parent else None) == (sk.SMPL_JOINT_NAMES[parent] if parent >= 0 else None)
-        np.testing.assert_allclose(np.array(bone.matrix_local)[:3, :3], np.eye(3), atol=1e-6)
-        np.testing.assert_allclose(bone.head_local, skel.rest_joints[j].numpy(), atol=1e-6)
+        # Heads are the upright rest joints (one common lift), the bone's Y axis points at its child.
+        np.testing.assert_allclose(np.array(bone.head_local) - upright[j], np.array(ob.data.bones[0].head_local) - upright[0], atol=1e-5)
+        y_axis, z_axis = np.array(bone.matrix_local)[:3, 1], np.array(bone.matrix_local)[:3, 2]
+        children = [c for c, p in enumerate(sk.SMPL_PARENTS) if p == j]
+        if parent < 0:  # the pelvis stands straight up, so its location keys are world-aligned
+            np.testing.assert_allclose(y_axis, [0, 0, 1], atol=1e-6)
+        elif children:
+            target = next((c for c in children if not sk.SMPL_JOINT_NAMES[c].startswith(("left", "right"))), children[0])
+            np.testing.assert_allclose(np.array(bone.tail_local), np.array(ob.data.bones[sk.SMPL_JOINT_NAMES[target]].head_local), atol=1e-5)
+        else:  # leaves continue their parent's direction
+            along = upright[j] - upright[parent]
+            np.testing.assert_allclose(y_axis, along / np.linalg.norm(along), atol=1e-5)
+        # Consistent roll: Z forward (−Y), or up for the bones that point forward (the feet).
+        reference = np.array([0, 0, 1.0]) if abs(y_axis[1]) > 0.7 else np.array([0, -1.0, 0])
+        assert z_axis @ reference > 0.5, name
+    assert "left_foot" in sk.SMPL_JOINT_NAMES and np.array(ob.data.bones["left_ankle"].matrix_local)[2, 1] < -0.3
+    feet = [np.array(ob.data.bones[n].head_local)[2] for n in ("left_foot", "right_foot")]
+    assert min(feet) == pytest.approx(0.0, abs=1e-6)  # standing on the floor
     assert all(pb.rotation_mode == "QUATERNION" for pb in ob.pose.bones)
 
 

@@ -1,0 +1,105 @@
+"""Between model_core's SMPL pose and the pose bones of an armature whose bones lie along the limbs.
+
+The armature stands in Blender's Z-up world with an identity object transform, so armature space is
+model_core's world. Bone j rests with orientation B_j (its ``matrix_local``), while the SMPL template
+is Y-up: C_j = Rx90ᵀ · B_j is the bone's rest orientation seen in the template frame. With G the
+model's global rotations and R the local ones, the bone's world orientation must be G_j · Rx90ᵀ · B_j
+(the rest pose carried by the model's rotation), which gives the pose-bone rotations
+
+    P_0 = B_0ᵀ · G_0 · C_0,      P_j = C_jᵀ · R_j · C_j   (j > 0),
+
+and for the root location, whose head rests at h_0 while model_core puts the pelvis at rest_0 + t,
+loc = B_0ᵀ · (rest_0 + t − h_0). Fixed left/right factors keep quaternion series sign-continuous.
+Pure numpy, so retargeting and foot locking reuse it.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+# Rx(+90°): the Y-up SMPL template into Blender's Z-up world.
+RX90 = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+
+
+def quat_mul(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Hamilton product p ⊗ q of (w, x, y, z) quaternions, broadcasting."""
+    w1, x1, y1, z1 = np.moveaxis(np.asarray(p, float), -1, 0)
+    w2, x2, y2, z2 = np.moveaxis(np.asarray(q, float), -1, 0)
+    return np.stack([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+                     w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+                     w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2], axis=-1)
+
+
+def quat_conj(q: np.ndarray) -> np.ndarray:
+    return np.asarray(q, float) * np.array([1.0, -1.0, -1.0, -1.0])
+
+
+def matrix_to_quat(m: np.ndarray) -> np.ndarray:
+    """Unit quaternions [..., 4] (w ≥ 0 not enforced) of rotation matrices [..., 3, 3] (Shepperd)."""
+    m = np.asarray(m, float)
+    flat = m.reshape(-1, 3, 3)
+    out = np.empty((len(flat), 4))
+    for i, r in enumerate(flat):
+        trace = r[0, 0] + r[1, 1] + r[2, 2]
+        if trace > 0:
+            s = 2.0 * np.sqrt(1.0 + trace)
+            out[i] = [0.25 * s, (r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s]
+        elif r[0, 0] > r[1, 1] and r[0, 0] > r[2, 2]:
+            s = 2.0 * np.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2])
+            out[i] = [(r[2, 1] - r[1, 2]) / s, 0.25 * s, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s]
+        elif r[1, 1] > r[2, 2]:
+            s = 2.0 * np.sqrt(1.0 + r[1, 1] - r[0, 0] - r[2, 2])
+            out[i] = [(r[0, 2] - r[2, 0]) / s, (r[0, 1] + r[1, 0]) / s, 0.25 * s, (r[1, 2] + r[2, 1]) / s]
+        else:
+            s = 2.0 * np.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1])
+            out[i] = [(r[1, 0] - r[0, 1]) / s, (r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, 0.25 * s]
+    out /= np.linalg.norm(out, axis=-1, keepdims=True)
+    return out.reshape(m.shape[:-2] + (4,))
+
+
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    q = np.asarray(q, float)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    return np.stack([np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+                     np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+                     np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], -2)
+
+
+def continuous(q: np.ndarray) -> np.ndarray:
+    """Flip signs along axis 0 so consecutive quaternions have a non-negative dot product."""
+    q = np.array(q, float)
+    for k in range(1, len(q)):
+        flip = (q[k] * q[k - 1]).sum(-1) < 0
+        q[k][flip] *= -1.0
+    return q
+
+
+class PoseSpace:
+    """The fixed factors of one armature: bone rest orientations B [J,3,3], root head h_0, template rest_0."""
+
+    def __init__(self, bone_rest: np.ndarray, root_head: np.ndarray, template_root: np.ndarray):
+        self.b = matrix_to_quat(bone_rest)                     # [J,4]
+        self.c = matrix_to_quat(RX90.T @ bone_rest)            # [J,4]
+        self.b0 = np.asarray(bone_rest[0], float)
+        self.root_head = np.asarray(root_head, float)
+        self.template_root = np.asarray(template_root, float)
+
+    def to_pose(self, smpl_quats: np.ndarray, translation: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pose-bone quaternions [K,J,4] and root location [K,3] from SMPL local quaternions [K,J,4]
+        (global orientation first) and root translation [K,3]."""
+        count = smpl_quats.shape[1]
+        c = self.c[:count]
+        pose = quat_mul(quat_mul(quat_conj(c), smpl_quats), c)
+        pose[:, 0] = quat_mul(quat_mul(quat_conj(self.b[0]), smpl_quats[:, 0]), c[0])
+        location = (self.template_root + translation - self.root_head) @ self.b0  # B_0ᵀ · v, row form
+        return pose, location
+
+    def to_smpl(self, pose_quats: np.ndarray, location: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The inverse of ``to_pose``."""
+        count = pose_quats.shape[1]
+        c = self.c[:count]
+        smpl = quat_mul(quat_mul(c, pose_quats), quat_conj(c))
+        smpl[:, 0] = quat_mul(quat_mul(self.b[0], pose_quats[:, 0]), quat_conj(c[0]))
+        translation = self.root_head + location @ self.b0.T - self.template_root
+        return smpl, translation
