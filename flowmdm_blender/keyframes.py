@@ -165,3 +165,22 @@ def remove_boundary_markers(scene: bpy.types.Scene) -> None:
         if (marker.name, marker.frame) in made:
             scene.timeline_markers.remove(marker)
     scene[MARKERS_PROPERTY] = "[]"
+
+
+def read_pose_channels(ob: bpy.types.Object, action: bpy.types.Action,
+                       frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pose-bone quaternions [K,J,4] and root location [K,3] as ``action`` keys them at ``frames``
+    (rest where a channel is not keyed): the inverse of what ``write_pose_action`` writes."""
+    names = list(ob["flowmdm_joint_names"])
+    quats = np.tile([1.0, 0.0, 0.0, 0.0], (len(frames), len(names), 1))
+    location = np.zeros((len(frames), 3))
+    for j, name in enumerate(names):
+        for c in range(4):
+            fcurve = action_compat.find_fcurve(action, f'pose.bones["{name}"].rotation_quaternion', c, ob)
+            if fcurve is not None:
+                quats[:, j, c] = action_compat.sample_fcurve(fcurve, frames)
+    for c in range(3):
+        fcurve = action_compat.find_fcurve(action, f'pose.bones["{names[0]}"].location', c, ob)
+        if fcurve is not None:
+            location[:, c] = action_compat.sample_fcurve(fcurve, frames)
+    return quats, location

@@ -1,0 +1,179 @@
+"""Retargeting the SMPL take onto other humanoid rigs: bone maps, rest-pose differences, root motion, bad input."""
+import json
+
+import bpy
+import numpy as np
+import pytest
+from mathutils import Matrix
+
+from flowmdm_blender import action_compat, apply, retarget, retarget_maps, takes
+from model_core import skeleton as sk
+from motion_factory import synthetic_motion
+from rig_factory import build_rig, mixamo_names, smpl_like_heads
+
+pytestmark = pytest.mark.blender
+NAMES = list(sk.SMPL_JOINT_NAMES[:22])
+FOLLOWED = ("pelvis", "left_wrist", "right_wrist", "left_ankle", "right_ankle", "head")
+
+
+@pytest.fixture
+def scene(scene_30fps):
+    return scene_30fps
+
+
+@pytest.fixture
+def smpl(scene):
+    apply.apply_motion(scene, synthetic_motion(frames=30, seed=1, spin=False), seed=7, frame_start=1,
+                       show_trajectories=False)
+    return scene.objects["FlowMDM SMPL"]
+
+
+def world_heads(scene, ob, names, frame):
+    scene.frame_set(frame)
+    return np.array([tuple(ob.matrix_world @ ob.pose.bones[n].head) for n in names])
+
+
+def test_a_posed_mixamo_rig_with_its_own_transform_follows_exactly(scene, smpl):
+    """Same proportions ×1.3, arms 35° down, random rolls, centimetre bones under a 0.01 scale,
+    the object turned and moved: every joint lands where the scaled SMPL joint is."""
+    names = mixamo_names("mixamorig:")
+    rig = build_rig(scene, names, smpl_like_heads(130.0, a_pose_degrees=35.0), roll_seed=3,
+                    extra_leaf=("mixamorig:HeadTop_End", "head"))
+    transform = Matrix.Translation((2.0, -1.0, 0.0)) @ Matrix.Rotation(0.7, 4, "Z") @ Matrix.Scale(0.01, 4)
+    rig.matrix_world = transform
+    source_take = smpl.animation_data.action
+    before = {fc.data_path + str(fc.array_index): action_compat.read_keys(fc)[1].copy()
+              for fc in action_compat.iter_fcurves(source_take, smpl)}
+    action = retarget.retarget(smpl, rig)
+    assert rig.animation_data.action == action and action in takes.list_takes(rig)
+    assert json.loads(action["flowmdm_bone_map"])["left_shoulder"] == "mixamorig:LeftArm"
+    mw = np.array(transform)
+    for frame in (1, 12, 30):
+        src = world_heads(scene, smpl, NAMES, frame) * 1.3  # the source sits at the origin, unscaled
+        expected = (src * 100.0) @ mw[:3, :3].T + mw[:3, 3]  # bones in cm, the object scales by 0.01
+        got = world_heads(scene, rig, [names[n] for n in NAMES], frame)
+        np.testing.assert_allclose(got, expected, atol=2e-3)
+    # The source take is untouched and still active on the SMPL armature.
+    assert smpl.animation_data.action == source_take
+    for fc in action_compat.iter_fcurves(source_take, smpl):
+        np.testing.assert_array_equal(action_compat.read_keys(fc)[1], before[fc.data_path + str(fc.array_index)])
+
+
+def test_rigify_metarig_follows_the_smpl_limbs(scene, smpl):
+    import addon_utils  # importable once bpy is
+    addon_utils.enable("rigify", default_set=True)
+    bpy.ops.object.armature_human_metarig_add()
+    meta = bpy.context.object
+    bone_map = retarget.resolve_bone_map(meta, None)
+    assert bone_map["left_shoulder"] == "upper_arm.L" and bone_map["pelvis"] == "spine"
+    retarget.retarget(smpl, meta, bone_map)
+    parents = sk.SMPL_PARENTS
+    for frame in (1, 15, 30):
+        src = world_heads(scene, smpl, NAMES, frame)
+        got = dict(zip(bone_map, world_heads(scene, meta, list(bone_map.values()), frame)))
+        # Every limb segment between mapped joints points the SMPL segment's way (A-pose arms included).
+        for c in range(1, 22):
+            joint, parent = NAMES[c], NAMES[parents[c]]
+            if parent in ("pelvis", "spine3") and joint not in ("spine1", "neck"):
+                continue  # side branches: the rigs' hip and collar offsets differ
+            expected = src[c] - src[parents[c]]
+            segment = got[joint] - got[parent]
+            cosine = expected @ segment / np.linalg.norm(expected) / np.linalg.norm(segment)
+            assert cosine > 0.9999, (frame, parent, joint)
+
+
+def test_the_hips_travel_the_scaled_path(scene, smpl):
+    heads = smpl_like_heads(0.8)
+    rig = build_rig(scene, {j: j.replace("left_", "L_").replace("right_", "R_") for j in NAMES}, heads)
+    bone_map = {j: j.replace("left_", "L_").replace("right_", "R_") for j in NAMES}
+    retarget.retarget(smpl, rig, bone_map)
+    start_src, end_src = world_heads(scene, smpl, ["pelvis"], 1)[0], world_heads(scene, smpl, ["pelvis"], 30)[0]
+    start, end = world_heads(scene, rig, ["pelvis"], 1)[0], world_heads(scene, rig, ["pelvis"], 30)[0]
+    np.testing.assert_allclose(end - start, 0.8 * (end_src - start_src), atol=1e-3)
+
+
+@pytest.mark.parametrize("prefix", ["mixamorig:", "mixamorig1:", ""])
+def test_automatic_maps_for_known_schemes(prefix):
+    names = list(mixamo_names(prefix).values()) + [prefix + "LeftHandIndex1"]
+    scheme, found = retarget_maps.auto_bone_map(names, {})
+    assert scheme == "Mixamo" and found == mixamo_names(prefix)
+
+
+def test_automatic_maps_for_unreal_and_smpl_and_fuzzy_spellings():
+    ue4 = ["root", "pelvis", "spine_01", "spine_02", "spine_03", "neck_01", "head"] + [
+        f"{part}_{s}" for s in "lr" for part in ("thigh", "calf", "foot", "ball", "clavicle", "upperarm",
+                                                 "lowerarm", "hand", "upperarm_twist_01")]
+    scheme, found = retarget_maps.auto_bone_map(ue4, {})
+    assert scheme == "Unreal UE4" and found["spine3"] == "spine_03" and found["left_elbow"] == "lowerarm_l"
+    scheme, found = retarget_maps.auto_bone_map(ue4 + ["spine_04", "spine_05", "neck_02"], {})
+    assert scheme == "Unreal UE5" and found["spine3"] == "spine_05"
+    assert retarget_maps.auto_bone_map(NAMES, {})[1] == {j: j for j in NAMES}
+    odd = ["Hips", "Spine", "Chest", "UpperChest", "Neck", "Head", "Upper_Arm.L", "ForeArm.L", "Hand.L",
+           "upperarm_R", "lowerarm_R", "hand_R", "Thigh.L", "Shin.L", "Foot.L", "Toe.L", "R_UpLeg", "R_Knee",
+           "R_Ankle", "R_Toe", "Clavicle.L", "Clavicle_R", "Hand.L.Twist"]
+    parent = {"Spine": "Hips", "Chest": "Spine", "UpperChest": "Chest", "Neck": "UpperChest", "Head": "Neck"}
+    _, found = retarget_maps.auto_bone_map(odd, parent)
+    assert {found[j] for j in ("left_shoulder", "left_elbow", "left_wrist")} == {"Upper_Arm.L", "ForeArm.L", "Hand.L"}
+    assert (found["right_shoulder"], found["right_elbow"], found["right_wrist"]) == ("upperarm_R", "lowerarm_R", "hand_R")
+    assert (found["right_hip"], found["right_knee"], found["right_ankle"], found["right_foot"]) == ("R_UpLeg", "R_Knee", "R_Ankle", "R_Toe")
+    assert (found["left_collar"], found["right_collar"]) == ("Clavicle.L", "Clavicle_R")
+    assert (found["pelvis"], found["spine1"], found["spine3"], found["head"]) == ("Hips", "Spine", "UpperChest", "Head")
+
+
+def test_presets_round_trip_and_bad_presets_are_refused(tmp_path):
+    path = tmp_path / "mixamo.json"
+    retarget_maps.save_preset(path, mixamo_names())
+    assert retarget_maps.load_preset(path) == mixamo_names()
+    path.write_text(json.dumps({"map": {"elbow_l": "x"}}))
+    with pytest.raises(ValueError, match="unknown SMPL joints"):
+        retarget_maps.load_preset(path)
+    path.write_text("not json")
+    with pytest.raises(ValueError, match="Cannot read"):
+        retarget_maps.load_preset(path)
+
+
+def _n_actions():
+    return len(bpy.data.actions)
+
+
+def test_bad_input_is_refused_before_anything_is_keyed(scene, smpl):
+    mesh = bpy.data.objects.new("Cube", bpy.data.meshes.new("Cube"))
+    scene.collection.objects.link(mesh)
+    count = _n_actions()
+    with pytest.raises(ValueError, match="not an armature"):
+        retarget.retarget(smpl, mesh)
+    rig = build_rig(scene, mixamo_names(), smpl_like_heads())
+    partial = {j: b for j, b in mixamo_names().items() if "wrist" not in j}
+    with pytest.raises(ValueError, match=r"left_wrist.*right_wrist"):
+        retarget.retarget(smpl, rig, partial)
+    swapped = dict(mixamo_names(), left_knee="mixamorig:LeftFoot", left_ankle="mixamorig:LeftLeg")
+    with pytest.raises(ValueError, match="hierarchy does not fit"):
+        retarget.retarget(smpl, rig, swapped)
+    with pytest.raises(ValueError, match="has no bones"):
+        retarget.retarget(smpl, rig, dict(mixamo_names(), head="Skull"))
+    with pytest.raises(ValueError, match="not a FlowMDM SMPL armature"):
+        retarget.retarget(rig, smpl)
+    assert _n_actions() == count and rig.animation_data is None
+
+
+def test_generated_rigify_rig_is_driven_through_its_fk_controls(scene, smpl):
+    """Rigify's generator runs headless; its FK controls get the keys, its deform bones follow."""
+    import addon_utils  # importable once bpy is
+    addon_utils.enable("rigify", default_set=True)
+    bpy.ops.object.armature_human_metarig_add()
+    assert bpy.ops.pose.rigify_generate() == {"FINISHED"}
+    rig = next(ob for ob in scene.objects if ob.type == "ARMATURE" and "DEF-spine" in ob.data.bones)
+    scheme, found = retarget_maps.auto_bone_map([b.name for b in rig.data.bones], {})
+    assert scheme == "Rigify controls" and found["left_elbow"] == "forearm_fk.L"
+    action = retarget.retarget(smpl, rig)
+    assert action_compat.find_fcurve(action, 'pose.bones["upper_arm_parent.L"]["IK_FK"]', 0, rig) is not None
+    deform = {"left_shoulder": "DEF-upper_arm.L", "left_elbow": "DEF-forearm.L", "left_wrist": "DEF-hand.L",
+              "right_hip": "DEF-thigh.R", "right_knee": "DEF-shin.R", "right_ankle": "DEF-foot.R"}
+    chains = (("left_shoulder", "left_elbow"), ("left_elbow", "left_wrist"), ("right_hip", "right_knee"),
+              ("right_knee", "right_ankle"))
+    for frame in (1, 20):
+        src = dict(zip(NAMES, world_heads(scene, smpl, NAMES, frame)))
+        got = dict(zip(deform, world_heads(scene, rig, list(deform.values()), frame)))
+        for a, b in chains:
+            expected, segment = src[b] - src[a], got[b] - got[a]
+            assert expected @ segment / np.linalg.norm(expected) / np.linalg.norm(segment) > 0.999, (frame, a, b)
