@@ -16,6 +16,7 @@ _EXPORTS = {
     "compose": "composition", "Motion": "composition", "Cancelled": "composition",
     "read_timeline": "timeline", "write_timeline": "timeline", "load_timeline": "timeline",
     "FlowMDMConfig": "config", "FlowMDM": "denoiser",
+    "foot_skating": "corpus.quality",
 }
 
 __all__ = sorted(_EXPORTS)
