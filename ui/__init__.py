@@ -1,9 +1,9 @@
 """Panels, the strip list, the Timeline overlay and the status-bar progress."""
 import bpy
 
-from . import overlay, panels, status_bar, strip_list
+from . import overlay, panels, rig_panel, status_bar, strip_list
 
-CLASSES = (*strip_list.CLASSES, *panels.CLASSES)
+CLASSES = (*strip_list.CLASSES, *panels.CLASSES, *rig_panel.CLASSES)
 
 
 def register() -> None:

@@ -1,0 +1,61 @@
+"""Scene settings for putting a take on the user's character: target, editable bone map, options.
+
+The map lives on the scene as rows (SMPL joint → target bone), so it is saved with the .blend and can
+be edited in the panel; ``bone_map_from_rows`` / ``write_rows`` convert to the plain dict that
+``retarget`` takes and the JSON presets hold.
+"""
+from __future__ import annotations
+
+import bpy
+from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, IntProperty, PointerProperty,
+                       StringProperty)
+
+from .root_motion import MODE_ITEMS
+
+
+def _is_armature(self, ob) -> bool:
+    return ob.type == 'ARMATURE' and "flowmdm_rest_joints" not in ob
+
+
+class FLOWMDM_PG_bone_pair(bpy.types.PropertyGroup):
+    source: StringProperty(name="SMPL Joint", description="The SMPL joint whose motion this bone takes")
+    target: StringProperty(name="Target Bone", description="The character's bone that follows the SMPL joint")
+
+
+class FLOWMDM_PG_rig(bpy.types.PropertyGroup):
+    target: PointerProperty(name="Character", type=bpy.types.Object, poll=_is_armature,
+                            description="The armature to retarget the active take onto")
+    bone_map: CollectionProperty(type=FLOWMDM_PG_bone_pair)
+    bone_map_index: IntProperty(default=0)
+    root_mode: EnumProperty(name="Root Motion", items=MODE_ITEMS, default='PATH')
+    root_bone: StringProperty(name="Root Bone", description="In Place: key the removed travel on this bone (empty: drop it)")
+    foot_lock: BoolProperty(name="Lock Feet", default=True, description="Pin the feet while they touch the floor")
+
+
+CLASSES = (FLOWMDM_PG_bone_pair, FLOWMDM_PG_rig)
+
+
+def register() -> None:
+    for cls in CLASSES:
+        bpy.utils.register_class(cls)
+    bpy.types.Scene.flowmdm_rig = PointerProperty(type=FLOWMDM_PG_rig)
+
+
+def unregister() -> None:
+    del bpy.types.Scene.flowmdm_rig
+    for cls in reversed(CLASSES):
+        bpy.utils.unregister_class(cls)
+
+
+def bone_map_from_rows(settings) -> dict[str, str] | None:
+    """The panel's map ({joint: bone}, rows without a bone left out), or None when it has no rows."""
+    rows = {row.source: row.target for row in settings.bone_map if row.target}
+    return rows or None
+
+
+def write_rows(settings, bone_map: dict[str, str]) -> None:
+    from .retarget_maps import SMPL_BODY
+    settings.bone_map.clear()
+    for joint in SMPL_BODY:
+        row = settings.bone_map.add()
+        row.source, row.target = joint, bone_map.get(joint, "")
