@@ -26,6 +26,7 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
+from . import batch_character
 from .engine import submodule
 
 EXTENSION_MODULE = "bl_ext.user_default.flowmdm"
@@ -61,6 +62,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--fps", type=float, help="scene frame rate (default: the model's)")
     parser.add_argument("--shard", help="i/n: process only the i-th of n slices of a folder (1 ≤ i ≤ n)")
     parser.add_argument("--overwrite", action="store_true", help="replace existing outputs")
+    batch_character.add_arguments(parser)  # --target-rig, --foot-lock, --export
     return parser
 
 
@@ -81,6 +83,7 @@ def plan_jobs(args) -> tuple[list[Job], list[Job]]:
     timeline = args.timeline or DEMO_TIMELINE
     if args.steps < 1:
         raise BatchError(f"--steps must be at least 1, got {args.steps}")
+    batch_character.check(args, BatchError)
     if timeline.is_dir():
         index, count = parse_shard(args.shard)
         files = sorted(timeline.glob("*.json"))
@@ -222,6 +225,7 @@ def run_job(job: Job, args, settings, model_fps: float) -> None:
     finally:
         if bar is not None:
             bar.close()
+    batch_character.apply(args, scene, job)
     job.blend.parent.mkdir(parents=True, exist_ok=True)
     bpy.ops.wm.save_as_mainfile(filepath=str(job.blend), check_existing=False)
     if job.render is not None:

@@ -1,0 +1,106 @@
+"""The batch command's character options: --target-rig, --foot-lock, --export (issue 9), in one place.
+
+``add_arguments`` extends the parser, ``check`` refuses bad values before anything runs, and
+``apply`` runs after a take is generated: append the rig, retarget, lock feet, export.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+EXPORT_SUFFIXES = (".fbx", ".bvh", ".glb")
+
+
+def add_arguments(parser) -> None:
+    group = parser.add_argument_group("character (retarget, foot lock, export)")
+    group.add_argument("--target-rig", metavar="RIG.blend[:OBJECT]",
+                       help="append this armature into the scene and retarget the take onto it")
+    group.add_argument("--foot-lock", action="store_true", help="pin the feet while in contact (prints skating before/after)")
+    group.add_argument("--export", type=Path, metavar="OUT.fbx|OUT.bvh|OUT.glb",
+                       help="export the take (the target rig's if any), format by extension; "
+                            "in folder mode the files are named after the timelines")
+
+
+def parse_rig(text: str) -> tuple[Path, str | None]:
+    """RIG.blend[:OBJECT] → (path, object name or None); a drive letter's colon is part of the path."""
+    head, sep, tail = text.rpartition(":")
+    if sep and head.lower().endswith(".blend") and tail:
+        return Path(head), tail
+    return Path(text), None
+
+
+def check(args, error_type) -> None:
+    """Raise ``error_type`` with a one-line message for bad character options."""
+    if getattr(args, "target_rig", None):
+        path, _ = parse_rig(args.target_rig)
+        if path.suffix.lower() != ".blend" or not path.is_file():
+            raise error_type(f"--target-rig {args.target_rig}: expected an existing RIG.blend[:OBJECT]")
+    export = getattr(args, "export", None)
+    if export is not None:
+        if export.suffix.lower() not in EXPORT_SUFFIXES:
+            raise error_type(f"--export {export}: end the file name in .fbx, .bvh or .glb")
+        if export.exists() and not args.overwrite:
+            raise error_type(f"{export} exists; pass --overwrite to replace it")
+
+
+def append_rig(path: Path, name: str | None, scene):
+    """Append the armature ``name`` (or the file's only armature) and the objects parented to it."""
+    import bpy
+    with bpy.data.libraries.load(str(path), link=False) as (source, loaded):
+        loaded.objects = list(source.objects)
+    objects = [o for o in loaded.objects if o is not None]
+    armatures = [o for o in objects if o.type == "ARMATURE" and (name is None or o.name == name)]
+    if name is not None and not armatures:
+        found = ", ".join(o.name for o in objects if o.type == "ARMATURE") or "none"
+        _remove(objects)
+        raise ValueError(f"{path} has no armature {name!r} (armatures: {found})")
+    if len(armatures) != 1:
+        found = ", ".join(o.name for o in armatures) or "none"
+        _remove(objects)
+        raise ValueError(f"{path}: name the armature to use as {path}:OBJECT (armatures: {found})")
+    rig = armatures[0]
+    keep = [o for o in objects if o is rig or rig in _parents(o)]
+    for o in keep:
+        scene.collection.objects.link(o)
+    _remove([o for o in objects if o not in keep])
+    return rig
+
+
+def _parents(ob):
+    while ob.parent is not None:
+        ob = ob.parent
+        yield ob
+
+
+def _remove(objects) -> None:
+    import bpy
+    for o in objects:
+        bpy.data.objects.remove(o)
+
+
+def export_path(args, job) -> Path | None:
+    if args.export is None:
+        return None
+    if Path(args.timeline or "").is_dir():
+        return args.export.parent / f"{job.timeline.stem}{args.export.suffix.lower()}"
+    return args.export
+
+
+def apply(args, scene, job) -> None:
+    """After generation: append + retarget, lock feet, export, printing what was done."""
+    from . import export, foot_lock_rig, retarget
+    from .armature import find_armature
+    smpl = find_armature(scene)
+    character = smpl
+    if getattr(args, "target_rig", None):
+        path, name = parse_rig(args.target_rig)
+        character = append_rig(path, name, scene)
+        action = retarget.retarget(smpl, character)
+        print(f"retargeted onto {character.name} as '{action.name}'")
+    if getattr(args, "foot_lock", False):
+        for ob in dict.fromkeys([smpl, character]):
+            result = foot_lock_rig.lock_feet(ob, scene)
+            print(f"foot lock {ob.name}: skating {result['before']:.3f} -> {result['after']:.3f} m/s "
+                  f"({result['contacts']} contacts)")
+    out = export_path(args, job)
+    if out is not None:
+        print(f"exported {export.export_take(character, out, scene)}")
