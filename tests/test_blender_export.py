@@ -33,7 +33,7 @@ def _import(path):
         bpy.ops.import_anim.bvh(filepath=str(path), update_scene_fps=False, update_scene_duration=False,
                                 axis_forward="Y", axis_up="Z")
     elif path.suffix == ".fbx":
-        bpy.ops.import_scene.fbx(filepath=str(path))
+        bpy.ops.import_scene.fbx(filepath=str(path), anim_offset=0.0)  # its default shifts keys by a frame
     else:
         bpy.ops.import_scene.gltf(filepath=str(path))
     return next(o for o in set(bpy.data.objects) - before if o.type == "ARMATURE")
@@ -50,7 +50,7 @@ def test_round_trip_through_blenders_importers(scene_30fps, smpl, tmp_path, suff
     imported = _import(path)
     action = imported.animation_data.action
     start, end = (int(round(f)) for f in action.frame_range)
-    assert end - start + 1 == 40
+    assert (start, end) == (1, 40)
     got = heads(scene_30fps, imported, NAMES, range(start, end + 1))
     error = np.linalg.norm(got - expected, axis=-1).max()
     print(f"ROUNDTRIP {suffix} {error:.5f} m over {end - start + 1} frames")
