@@ -177,3 +177,29 @@ def test_generated_rigify_rig_is_driven_through_its_fk_controls(scene, smpl):
         for a, b in chains:
             expected, segment = src[b] - src[a], got[b] - got[a]
             assert expected @ segment / np.linalg.norm(expected) / np.linalg.norm(segment) > 0.999, (frame, a, b)
+
+
+def test_rigify_metarig_walks_on_the_floor_and_as_far_as_its_legs_say(scene):
+    """Generated walking: the metarig's toes touch the floor as SMPL's do, and it travels the pelvis's
+    distance times the ratio of leg lengths."""
+    import addon_utils  # importable once bpy is
+    from model_core.checkpoint import load_checkpoint
+    from model_core.composition import compose
+    from model_core.demo import DEMO_CHECKPOINT
+    motion = compose(load_checkpoint(DEMO_CHECKPOINT).model, [("walk forward", 90)], steps=10, seed=0)
+    apply.apply_motion(scene, motion, seed=0, frame_start=1, show_trajectories=False)
+    smpl = scene.objects["FlowMDM SMPL"]
+    addon_utils.enable("rigify", default_set=True)
+    bpy.ops.object.armature_human_metarig_add()
+    meta = bpy.context.object
+    retarget.retarget(smpl, meta)
+    frames = range(1, scene.frame_end + 1)
+    src = np.array([world_heads(scene, smpl, ["left_foot", "right_foot", "pelvis"], f) for f in frames])
+    got = np.array([world_heads(scene, meta, ["toe.L", "toe.R", "spine"], f) for f in frames])
+    rest_toe = meta.data.bones["toe.L"].head_local.z
+    # Within 4 cm of SMPL's lowest toe (measured 3.4 cm: the rigs' ankle and foot heights differ).
+    assert abs(got[:, :2, 2].min() - rest_toe - src[:, :2, 2].min()) < 0.04
+    ratio = retarget._leg_length(meta, retarget.resolve_bone_map(meta, None)) / 0.826
+    smpl_travel = np.linalg.norm(src[-1, 2, :2] - src[0, 2, :2])
+    assert smpl_travel > 1.0
+    assert np.linalg.norm(got[-1, 2, :2] - got[0, 2, :2]) == pytest.approx(ratio * smpl_travel, rel=0.02)
