@@ -111,10 +111,10 @@ class FLOWMDM_OT_retarget(bpy.types.Operator):
         bone_map = rig_properties.bone_map_from_rows(settings) if self.use_panel_map else None
         try:
             action = retarget.retarget(source, target, bone_map)
-            root_motion.apply_root_mode(target, self.root_mode, context.scene, settings.root_bone or None)
             note = ""
-            if self.foot_lock:
+            if self.foot_lock:  # in world space, before a root option moves the path
                 note = "; " + _skating_note(foot_lock_rig.lock_feet(target, context.scene))
+            root_motion.apply_root_mode(target, self.root_mode, context.scene, settings.root_bone or None)
         except ValueError as error:
             return _fail(self, error)
         self.report({'INFO'}, f"Retargeted onto {target.name} as '{action.name}'{note}")
