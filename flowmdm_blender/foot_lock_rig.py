@@ -12,7 +12,6 @@ import json
 import bpy
 import numpy as np
 
-from . import action_compat
 from .armature import is_flowmdm_armature
 from .engine import model_core
 from .foot_lock import ContactSettings, LegPose, detect_contacts, horizontal_speed, lock_leg
