@@ -203,3 +203,15 @@ def test_rigify_metarig_walks_on_the_floor_and_as_far_as_its_legs_say(scene):
     smpl_travel = np.linalg.norm(src[-1, 2, :2] - src[0, 2, :2])
     assert smpl_travel > 1.0
     assert np.linalg.norm(got[-1, 2, :2] - got[0, 2, :2]) == pytest.approx(ratio * smpl_travel, rel=0.02)
+
+
+def test_euler_bones_are_keyed_in_their_own_rotation_mode(scene, smpl):
+    names = {j: j for j in NAMES}
+    rig = build_rig(scene, names, smpl_like_heads(1.0), roll_seed=8)
+    for pb in rig.pose.bones:
+        pb.rotation_mode = "ZXY"
+    action = retarget.retarget(smpl, rig, names)
+    paths = {fc.data_path for fc in action_compat.iter_fcurves(action, rig)}
+    assert 'pose.bones["left_elbow"].rotation_euler' in paths and not any("quaternion" in p for p in paths)
+    for frame in (1, 30):
+        np.testing.assert_allclose(world_heads(scene, rig, NAMES, frame), world_heads(scene, smpl, NAMES, frame), atol=2e-3)
