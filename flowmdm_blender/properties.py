@@ -6,8 +6,8 @@ state lives on the WindowManager because progress must not be saved in files or 
 from __future__ import annotations
 
 import bpy
-from bpy.props import (BoolProperty, CollectionProperty, FloatProperty, IntProperty, PointerProperty,
-                       StringProperty)
+from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty, IntProperty,
+                       PointerProperty, StringProperty)
 
 from .strips import Strip
 
@@ -16,13 +16,80 @@ class FLOWMDM_PG_strip(bpy.types.PropertyGroup):
     text: StringProperty(name="Text", description="What the character does during this strip", default="walk forward")
     start: IntProperty(name="Start", description="First scene frame of the strip", default=1)
     duration: IntProperty(name="Duration", description="Length in scene frames", default=90, min=1)
+    # editing (issue 8): see README "Editing"
+    lock: BoolProperty(name="Lock", description="Keep this strip's motion: Generate (Changed) and Regenerate "
+                       "Selected never regenerate it", default=False)
+    seed: IntProperty(name="Strip Seed", description="Seed used when this strip is regenerated (0: the scene's "
+                      "seed plus the strip's position)", default=0, min=0)
+    select: BoolProperty(name="Select", description="Mark for Regenerate Selected", default=False)
+    path: PointerProperty(name="Path", type=bpy.types.Object, poll=lambda self, ob: ob.type == 'CURVE',
+                          description="A curve (Bezier, NURBS or poly) the body's root follows during this strip, "
+                                      "from where the body is when the strip starts")
+
+
+FIT_CHOICE = "fit_scene_range_choice"  # the user's explicit choice, once made
+
+
+def _get_fit_scene_range(self) -> bool:
+    """The user's choice; until there is one, on only for Blender's untouched 1–250 range."""
+    choice = self.get(FIT_CHOICE)
+    if choice is not None:
+        return bool(choice)
+    scene = self.id_data
+    return (scene.frame_start, scene.frame_end) == (1, 250)
+
+
+def _set_fit_scene_range(self, value: bool) -> None:
+    self[FIT_CHOICE] = bool(value)
+
+
+SEED_VALUE = "seed_value"  # the scene's own seed, once it has one
+
+
+def _get_seed(self) -> int:
+    """The scene's seed; a scene that never had one shows (and uses) the preferences' seed."""
+    if SEED_VALUE in self:
+        return int(self[SEED_VALUE])
+    from .preferences import get
+    prefs = get()
+    return int(prefs.default_seed) if prefs is not None else 42
+
+
+def _set_seed(self, value: int) -> None:
+    self[SEED_VALUE] = int(value)
+
+
+def _refresh_trajectories(self, context) -> None:
+    """A new colour scale redraws the trajectories this extension made (if there are any)."""
+    from .armature import find_armature
+    from .trajectories import find_collection, refresh_trajectories
+    scene = self.id_data
+    ob = find_armature(scene)
+    collection = find_collection(scene)
+    if ob is not None and collection is not None and len(collection.objects):
+        refresh_trajectories(ob, scene)
 
 
 class FLOWMDM_PG_scene(bpy.types.PropertyGroup):
-    seed: IntProperty(name="Seed", description="Random seed of the next take", default=42, min=0)
-    new_seed_each_take: BoolProperty(name="New Seed Each Take", description="Add one to the seed after every take", default=False)
+    seed: IntProperty(name="Seed", description="Random seed of the next take (a new scene starts at the "
+                      "preferences' seed)", min=0, get=_get_seed, set=_set_seed)
+    new_seed_each_take: BoolProperty(name="New Seed Each Take", default=True,
+                                     description="Add one to the seed after every take, so each take is a new motion "
+                                                 "(off: every take uses the same seed)")
+    fit_scene_range: BoolProperty(
+        name="Fit Scene Range to Take", get=_get_fit_scene_range, set=_set_fit_scene_range,
+        description="Set the scene's start and end frame to each new take (on by default only while the "
+                    "range is Blender's default 1–250)")
+    jerk_normalization: EnumProperty(
+        name="Jerk Colours", default='TAKE', update=_refresh_trajectories, items=(
+            ('TAKE', "Within Take", "Darker where the jerk departs from this take's own median (up to 2 standard "
+                                    "deviations): shows where a take is rough, not how rough"),
+            ('FIXED', "Comparable Across Takes", "Darker above real motion's jerk J_GT, darkest at 5 × J_GT: the "
+                                                 "same shade means the same jerk in every take")))
     show_overlay: BoolProperty(name="Show Strips on Timeline", description="Draw the strips as labelled bars over the Timeline", default=True)
     timeline_path: StringProperty(name="Timeline File", subtype='FILE_PATH', default="")
+    path_heading: BoolProperty(name="Face Along Paths", default=False,
+                               description="Turn the body to face along each strip's path (HumanML3D models always do)")
 
 
 class FLOWMDM_PG_job(bpy.types.PropertyGroup):
@@ -62,15 +129,26 @@ def scene_fps(scene) -> float:
 
 def read_strips(scene) -> list[Strip]:
     """The scene's strips as plain dataclasses, in list order."""
-    return [Strip(text=item.text, start=item.start, duration=item.duration) for item in scene.flowmdm_strips]
+    return [Strip(text=item.text, start=item.start, duration=item.duration, lock=item.lock, seed=item.seed,
+                  selected=item.select, path=item.path) for item in scene.flowmdm_strips]
 
 
 def write_strips(scene, strips: list[Strip], active: int | None = None) -> None:
-    """Replace the scene's strip list (the list order is kept)."""
-    items = scene.flowmdm_strips
+    """Replace the scene's strip list (the list order is kept); all or nothing: if any value cannot
+    be stored, the list is put back as it was and the error raised."""
+    previous = read_strips(scene)
+    try:
+        _fill(scene.flowmdm_strips, strips)
+    except Exception:
+        _fill(scene.flowmdm_strips, previous)
+        raise
+    if active is not None:
+        scene.flowmdm_strip_index = max(0, min(active, len(strips) - 1))
+
+
+def _fill(items, strips: list[Strip]) -> None:
     items.clear()
     for strip in strips:
         item = items.add()
         item.text, item.start, item.duration = strip.text, strip.start, strip.duration
-    if active is not None:
-        scene.flowmdm_strip_index = max(0, min(active, len(strips) - 1))
+        item.lock, item.seed, item.select, item.path = strip.lock, strip.seed, strip.selected, strip.path

@@ -1,9 +1,9 @@
 """Thin bpy operators over the logic in flowmdm_blender."""
 import bpy
 
-from . import generate, preferences, rig, strips, takes, timeline_io
+from . import editing, generate, preferences, rig, strips, takes, timeline_io
 
-CLASSES = (*strips.CLASSES, *timeline_io.CLASSES, *generate.CLASSES, *takes.CLASSES,
+CLASSES = (*strips.CLASSES, *timeline_io.CLASSES, *generate.CLASSES, *editing.CLASSES, *takes.CLASSES,
            *preferences.CLASSES)
 
 
@@ -13,10 +13,12 @@ def register() -> None:
     rig.register()  # the Character section's settings and operators (issue 9)
     bpy.app.handlers.load_pre.append(generate.stop_all_workers)
     bpy.app.handlers.load_post.append(generate.reset_job_state)
+    generate.register_keymap()
 
 
 def unregister() -> None:
-    generate.stop_all_workers()
+    generate.stop_all_workers(wait=30)
+    generate.unregister_keymap()
     rig.unregister()
     for handlers, handler in ((bpy.app.handlers.load_pre, generate.stop_all_workers),
                               (bpy.app.handlers.load_post, generate.reset_job_state)):

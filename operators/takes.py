@@ -1,6 +1,6 @@
 """Switch between takes; show, hide and refresh the jerk-coloured trajectories."""
 import bpy
-from bpy.props import StringProperty
+from bpy.props import BoolProperty, StringProperty
 
 
 def _armature(context):
@@ -27,9 +27,53 @@ class FLOWMDM_OT_take_set(bpy.types.Operator):
         except ValueError as error:
             self.report({'ERROR'}, str(error))
             return {'CANCELLED'}
-        if bpy.data.collections.get(trajectories.COLLECTION) is not None:
+        if trajectories.find_collection(context.scene) is not None:
             trajectories.refresh_trajectories(ob, context.scene)
         return {'FINISHED'}
+
+
+class FLOWMDM_OT_take_delete(bpy.types.Operator):
+    """Delete this take's action (a generated take only; an action you made is never deleted)"""
+    bl_idname = "flowmdm.take_delete"
+    bl_label = "Delete Take"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    action_name: StringProperty(name="Take")
+
+    def execute(self, context):
+        from ..flowmdm_blender import takes, trajectories
+        ob, action = _armature(context), bpy.data.actions.get(self.action_name)
+        if ob is None or action is None:
+            self.report({'ERROR'}, f"No FlowMDM armature or no take named '{self.action_name}'")
+            return {'CANCELLED'}
+        try:
+            active = takes.delete_take(ob, action)
+        except ValueError as error:
+            self.report({'ERROR'}, str(error))
+            return {'CANCELLED'}
+        if trajectories.find_collection(context.scene) is not None:
+            trajectories.refresh_trajectories(ob, context.scene)
+        self.report({'INFO'}, f"Deleted '{self.action_name}'" + (f"; '{active.name}' is active" if active else ""))
+        return {'FINISHED'}
+
+
+class FLOWMDM_OT_take_reproduce(bpy.types.Operator):
+    """Generate this take again with the settings it recorded (model file, seed, steps, strips…) as a new take"""
+    bl_idname = "flowmdm.take_reproduce"
+    bl_label = "Reproduce Take"
+
+    action_name: StringProperty(name="Take")
+
+    def execute(self, context):
+        if bpy.data.actions.get(self.action_name) is None:
+            self.report({'ERROR'}, f"No take named '{self.action_name}'")
+            return {'CANCELLED'}
+        mode = 'EXEC_DEFAULT' if bpy.app.background else 'INVOKE_DEFAULT'
+        try:
+            return bpy.ops.flowmdm.generate(mode, reproduce_take=self.action_name)
+        except RuntimeError as error:  # Generate's own report, e.g. the checkpoint changed since
+            self.report({'ERROR'}, str(error).removeprefix("Error: ").strip())
+            return {'CANCELLED'}
 
 
 class FLOWMDM_OT_trajectories_refresh(bpy.types.Operator):
@@ -57,7 +101,7 @@ class FLOWMDM_OT_trajectories_toggle(bpy.types.Operator):
 
     def execute(self, context):
         from ..flowmdm_blender import trajectories
-        collection = bpy.data.collections.get(trajectories.COLLECTION)
+        collection = trajectories.find_collection(context.scene)
         if collection is None or not collection.objects:
             if _armature(context) is None:
                 self.report({'ERROR'}, "Nothing to show: generate a take first")
@@ -69,4 +113,26 @@ class FLOWMDM_OT_trajectories_toggle(bpy.types.Operator):
         return {'FINISHED'}
 
 
-CLASSES = (FLOWMDM_OT_take_set, FLOWMDM_OT_trajectories_refresh, FLOWMDM_OT_trajectories_toggle)
+class FLOWMDM_OT_show_jerk_colors(bpy.types.Operator):
+    """Show the jerk colours in this 3D view (Solid shading colours by attribute), or give the view back its colour type"""
+    bl_idname = "flowmdm.show_jerk_colors"
+    bl_label = "Show Jerk Colours in This View"
+
+    enable: BoolProperty(name="Show", default=True)
+
+    @classmethod
+    def poll(cls, context):
+        space = context.space_data
+        if space is None or space.type != 'VIEW_3D':
+            cls.poll_message_set("Run it from a 3D View: it changes that view only")
+            return False
+        return True
+
+    def execute(self, context):
+        from ..flowmdm_blender.apply import show_jerk_colors
+        show_jerk_colors(context.space_data, self.enable)
+        return {'FINISHED'}
+
+
+CLASSES = (FLOWMDM_OT_take_set, FLOWMDM_OT_take_delete, FLOWMDM_OT_take_reproduce, FLOWMDM_OT_trajectories_refresh, FLOWMDM_OT_trajectories_toggle,
+           FLOWMDM_OT_show_jerk_colors)

@@ -28,17 +28,29 @@ def test_target_rig_foot_lock_and_export(tmp_path, tiny_checkpoint_path, flowmdm
     import bpy
     rig = _rig_file(tmp_path)
     installed = importlib.import_module("bl_ext.user_default.flowmdm.flowmdm_blender.batch")
-    out, exported = tmp_path / "walk.blend", tmp_path / "walk.fbx"
+    out, exported, summary = tmp_path / "out" / "walk.blend", tmp_path / "out" / "walk.fbx", tmp_path / "summary.json"
+    argv = [str(_timeline(tmp_path / "walk.json")), "--out", str(out), "--checkpoint", tiny_checkpoint_path,
+            "--steps", "2", "--target-rig", f"{rig}:Hero", "--foot-lock", "--export", str(exported),
+            "--summary", str(summary)]
     try:
-        assert installed.main([str(_timeline(tmp_path / "walk.json")), "--out", str(out), "--checkpoint",
-                               tiny_checkpoint_path, "--steps", "2", "--target-rig", f"{rig}:Hero", "--foot-lock",
-                               "--export", str(exported)]) == 0
+        assert installed.main(argv) == 0
     finally:
         bpy.ops.wm.read_homefile(use_empty=True)
     printed = capsys.readouterr().out
     assert "retargeted onto Hero as 'FlowMDM take 1 · seed 42 → Hero'" in printed
     assert printed.count("foot lock ") == 2 and "skating " in printed
     assert f"exported {exported}" in printed and exported.stat().st_size > 1000
+    assert "flowmdm-tmp" not in printed  # the exporter's own report names the temporary: muted
+    assert sorted(p.name for p in out.parent.iterdir()) == ["walk.blend", "walk.fbx"]  # no temporary or lock left
+    [job] = json.loads(summary.read_text())["jobs"]
+    assert job["status"] == "done" and job["outputs"]["export"] == str(exported)
+    assert job["inputs"]["target_rig"] == str(rig)
+    assert job["target_rig"] == {"file": str(rig), "object": "Hero", "take": "FlowMDM take 1 · seed 42 → Hero"}
+    assert [lock["armature"] for lock in job["foot_lock"]] == ["FlowMDM SMPL", "Hero"]
+    for lock in job["foot_lock"]:
+        assert lock["skating_after_m_per_s"] <= lock["skating_before_m_per_s"] and lock["contacts"] >= 0
+        assert f"foot lock {lock['armature']}: skating {lock['skating_before_m_per_s']:.3f} -> " in printed
+    assert job["timings_s"]["character"] > 0
     bpy.ops.wm.open_mainfile(filepath=str(out))
     try:
         hero = bpy.context.scene.objects["Hero"]
@@ -47,13 +59,44 @@ def test_target_rig_foot_lock_and_export(tmp_path, tiny_checkpoint_path, flowmdm
     finally:
         bpy.ops.wm.read_homefile(use_empty=True)
 
+    # the export is one of the job's outputs: all there → skipped; the .blend gone → redo needs --overwrite
+    written = exported.stat().st_mtime_ns
+    assert installed.main(argv) == 0
+    assert "skipped walk.json" in capsys.readouterr().out and exported.stat().st_mtime_ns == written
+    out.unlink()
+    assert installed.main(argv) == 2
+    err = capsys.readouterr().err
+    assert f"{exported} exists but {out} does not; pass --overwrite" in err
 
-def test_bad_character_options_are_one_line_errors(tmp_path, capsys):
+
+def test_the_export_is_planned_with_the_other_outputs(tmp_path):
+    for name in ("a", "b"):
+        _timeline(tmp_path / f"{name}.json")
+    args = batch.build_parser().parse_args([str(tmp_path), "--out", str(tmp_path / "scenes"),
+                                            "--export", str(tmp_path / "fbx" / "take.FBX")])
+    jobs, _ = batch.plan_jobs(args)
+    assert [job.export for job in jobs] == [tmp_path / "fbx" / "a.fbx", tmp_path / "fbx" / "b.fbx"]
+    assert jobs[0].outputs()[-2:] == [tmp_path / "fbx" / "a.fbx", tmp_path / "scenes" / "a.blend"]  # .blend last
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--export", "{d}/a.obj"], "end the file name in .fbx, .bvh or .glb"),
+    (["--target-rig", "{d}/no.blend"], "expected an existing RIG.blend[:OBJECT]"),
+    (["--render", "{d}/p.fbx", "--export", "{d}/p.fbx"], "are the same file"),
+    (["--export", "{d}/p.glb", "--summary", "{d}/p.glb"], "is also an output of walk.json"),
+    (["--target-rig", "{d}/a.blend:Hero"], "is also an input of this command"),  # --out would replace the rig
+])
+def test_bad_character_options_are_one_line_errors(tmp_path, capsys, argv, message):
     timeline = _timeline(tmp_path / "walk.json")
-    assert batch.main([str(timeline), "--out", str(tmp_path / "a.blend"), "--export", str(tmp_path / "a.obj")]) == 2
-    assert "end the file name in .fbx, .bvh or .glb" in capsys.readouterr().err
-    assert batch.main([str(timeline), "--out", str(tmp_path / "a.blend"), "--target-rig", str(tmp_path / "no.blend")]) == 2
-    assert "expected an existing RIG.blend[:OBJECT]" in capsys.readouterr().err
+    (tmp_path / "a.blend").write_bytes(b"the user's rig")
+    argv = [str(timeline), "--out", str(tmp_path / "a.blend"), "--overwrite", *(a.format(d=tmp_path) for a in argv)]
+    assert batch.main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: ") and message in err and "\n" not in err
+    assert (tmp_path / "a.blend").read_bytes() == b"the user's rig"
+
+
+def test_rig_arguments_keep_a_drive_letter():
     assert batch_character.parse_rig(r"C:\rigs\hero.blend:Hero") == (batch_character.Path(r"C:\rigs\hero.blend"), "Hero")
     assert batch_character.parse_rig("/rigs/hero.blend") == (batch_character.Path("/rigs/hero.blend"), None)
 

@@ -1,0 +1,53 @@
+"""The batch's editing options (issue 8): the same --from / --regenerate as `python -m model_core
+compose`, with model_core.cli's checks and messages; batch.py parses, batch_run.py generates."""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from .batch_guard import log
+from .engine import submodule
+
+
+def add_edit_arguments(parser: argparse.ArgumentParser) -> None:
+    edit = parser.add_argument_group(
+        "editing", "start from an earlier result: strips whose text and length are unchanged keep their motion")
+    edit.add_argument("--from", dest="source", type=Path, metavar="OLD.npz",
+                      help="keep every strip of OLD.npz (written by `python -m model_core compose`) that is unchanged "
+                           "at the same position; regenerate the changed, inserted and appended ones")
+    edit.add_argument("--regenerate", type=int, nargs="+", default=[], metavar="I",
+                      help="with --from: also regenerate these strips (0-based) even if unchanged")
+    parser.set_defaults(continue_from=None, at_frame=None)  # what model_core.cli's checks also read
+
+
+def check_edit_arguments(args, timeline: Path) -> None:
+    """model_core.cli's checks and messages, before anything is generated (ValueError: the batch's
+    bad-argument error, exit 2)."""
+    if args.source is None and not args.regenerate:
+        return
+    if timeline.is_dir():
+        raise ValueError("--from edits one result: give a single TIMELINE.json, not a folder")
+    cli = submodule("cli")
+    cli._check_edit_arguments(args, len(submodule("timeline").load_timeline(timeline).segments))
+    if args.source is not None:
+        cli._load_previous(args.source)
+
+
+def edit_request(scene, settings, args):
+    """The regenerate request for --from (None without it); logs which strips are kept, as the CLI
+    prints them."""
+    if args.source is None:
+        return None
+    from dataclasses import replace
+
+    from . import generate, properties
+    from .engine import model_core
+    from .strips import model_segments
+
+    cli = submodule("cli")
+    previous = cli._load_previous(args.source)
+    request = generate.snapshot_request(scene, settings)
+    segments, _ = model_segments(request.strips, properties.scene_fps(scene), previous.fps)
+    plan = model_core.plan_edit(previous, segments, args.regenerate, request.paths)
+    log().info(f"kept strips: {cli._indices(plan.kept)}; regenerated strips: {cli._indices(plan.regenerated)}")
+    return replace(request, kind="regenerate", previous=previous, regenerate=tuple(args.regenerate))
