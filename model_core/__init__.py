@@ -21,6 +21,7 @@ _EXPORTS = {
     "FlowMDMConfig": "config", "FlowMDM": "denoiser",
     "check_output": "safe_output", "atomic_output": "safe_output", "OutputError": "safe_output",
     "pid_alive": "safe_output", "remove_stale_temporaries": "safe_output", "foot_skating": "corpus.quality",
+    "unknown_words": "vocabulary", "known_actions": "vocabulary", "model_vocabulary": "vocabulary",
 }
 
 __all__ = sorted(_EXPORTS)
