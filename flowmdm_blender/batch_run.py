@@ -183,10 +183,7 @@ def _quality(motion) -> dict:
     smoothness = {"peak_jerk": max((t["peak_jerk"] for t in transitions), default=None),
                   "area_under_jerk": float(np.mean([t["auj"] for t in transitions])) if transitions else None,
                   "transitions": transitions}
-    try:
-        skating = model_core.foot_skating(np.asarray(motion.joints)[:, :22], float(motion.fps))
-    except ImportError:  # an extension build without the corpus code
-        skating = None
+    skating = model_core.foot_skating(np.asarray(motion.joints)[:, :22], float(motion.fps))  # shipped in the zip
     return {"smoothness": smoothness, "foot_skating_m_per_s": skating}
 
 

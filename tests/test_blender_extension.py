@@ -47,9 +47,17 @@ info = generate.generate_blocking(bpy.context.scene, settings)
 print("TAKE" + json.dumps({"take": info.action_name, "frames": [info.frame_start, info.frame_end],
                            "excluded_loaded": sorted(m for m in sys.modules if m.startswith(name + ".model_core.")
                                                      and m.split(".")[4] in ("training", "corpus", "evaluation"))}))
+# Lock Feet measures skating with model_core's foot_skating, which the zip keeps from the corpus.
+from bl_ext.user_default.flowmdm.flowmdm_blender import armature, foot_lock_rig
+lock = foot_lock_rig.lock_feet(armature.find_armature(bpy.context.scene), bpy.context.scene)
+print("LOCK" + json.dumps({"keys": sorted(lock), "before": lock["before"], "after": lock["after"]}))
 addon_utils.disable(name, default_set=True)
 print("DISABLED" + json.dumps({"scene_props_left": hasattr(bpy.types.Scene, "flowmdm_strips")}))
 """
+
+
+# the foot-skating measure (numpy only) and the corpus package's lazy __init__; no generator code
+CORPUS_KEPT = ("model_core/corpus/__init__.py", "model_core/corpus/quality.py")
 
 
 def _tagged(stdout: str, tag: str) -> dict:
@@ -89,8 +97,10 @@ def test_builder_validates_the_zip_and_leaves_dev_files_out(built_zip):
         assert top not in {"tests", ".ci", ".git", ".venv", "scripts", "out", "build"}, name
         assert not top.startswith("requirements") and "__pycache__" not in name, name
         assert not name.endswith(".md") or name == "README.md", name
-        assert not name.startswith(("model_core/training/", "model_core/corpus/", "model_core/evaluation/",
+        assert not name.startswith(("model_core/training/", "model_core/evaluation/",
                                     "model_core/evaluate_demo.py", "model_core/bench.py")), name
+        assert not name.startswith("model_core/corpus/") or name in CORPUS_KEPT, name
+    assert set(CORPUS_KEPT) <= set(names)
 
 
 def test_installs_from_the_zip_into_an_isolated_user_folder_and_registers(built_zip, tmp_path):
@@ -109,3 +119,5 @@ def test_installs_from_the_zip_into_an_isolated_user_folder_and_registers(built_
     assert _tagged(run.stdout, "DISABLED") == {"scene_props_left": False}
     take = _tagged(run.stdout, "TAKE")
     assert take["take"] == "FlowMDM take 1 · seed 42" and take["frames"] == [1, 72] and take["excluded_loaded"] == []
+    lock = _tagged(run.stdout, "LOCK")
+    assert lock["keys"] == ["after", "before", "contacts"] and 0 <= lock["after"] <= lock["before"]
