@@ -72,3 +72,29 @@ def scene_30fps():
     scene = bpy.context.scene
     scene.render.fps, scene.render.fps_base = 30, 1.0
     yield scene
+
+
+# --- bpy 4.2 crashes while Python shuts down after Rigify or glTF's exporter ------------------------
+# `import bpy, addon_utils; addon_utils.enable("rigify")` alone exits with SIGSEGV on bpy 4.2.23 (so does
+# importing io_scene_gltf2's exporter, which every .glb export does), even after disabling it; 5.0.1 exits
+# cleanly. The tests have passed or failed by then, so once pytest has reported, such a session leaves
+# with pytest's own exit status instead of finalising the interpreter (temp folders are not removed at
+# exit anyway). Other sessions, and crashes for any other reason, are untouched.
+_CRASHES_AT_EXIT = ("rigify", "io_scene_gltf2.blender.exp.")  # module name prefixes
+
+
+def pytest_sessionfinish(session, exitstatus):
+    session.config._flowmdm_exitstatus = int(exitstatus)
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_unconfigure(config):
+    import sys
+    bpy = sys.modules.get("bpy")
+    status = getattr(config, "_flowmdm_exitstatus", None)
+    if (bpy is None or status is None or bpy.app.version >= (5, 0, 0)
+            or not any(name.startswith(_CRASHES_AT_EXIT) for name in list(sys.modules))):
+        return
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(status)
