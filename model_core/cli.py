@@ -126,17 +126,20 @@ def run_compose(args: argparse.Namespace) -> None:
     options = dict(steps=args.steps, guidance=args.guidance, bpe_fraction=args.bpe_fraction, seed=args.seed,
                    device=device, precision=args.precision, sampler=args.sampler, paths=timeline.paths,
                    path_heading=args.path_heading)
+    if args.source is not None:  # say what is kept before any work starts
+        from .editing import check_previous, plan_edit
+
+        check_previous(model, previous)
+        plan = plan_edit(previous, segments, args.regenerate, timeline.paths)
+        print(f"kept strips: {_indices(plan.kept)}; regenerated strips: {_indices(plan.regenerated)}", flush=True)
     with tqdm(total=args.steps, desc="denoising", unit="step", file=sys.stderr, dynamic_ncols=True) as bar:
         def progress(step: int, total: int) -> None:
             bar.total = total
             bar.update(step - bar.n)
 
         if args.source is not None:
-            from .editing import check_previous, plan_edit, regenerate
+            from .editing import regenerate
 
-            check_previous(model, previous)
-            plan = plan_edit(previous, segments, args.regenerate, timeline.paths)
-            print(f"kept strips: {_indices(plan.kept)}; regenerated strips: {_indices(plan.regenerated)}")
             motion = regenerate(model, previous, segments, strips=args.regenerate, progress=progress, **options)
         elif args.continue_from is not None:
             from .editing import continue_from
