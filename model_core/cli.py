@@ -121,22 +121,25 @@ def run_compose(args: argparse.Namespace) -> None:
 
     device = resolve_device(args.device)
     checkpoint = args.checkpoint if args.checkpoint is not None else default_checkpoint()
-    model = load_model(checkpoint, clip_path=args.clip, device=str(device))
+    model = load_model(checkpoint, clip_path=args.clip, device=str(device), precision=args.precision)
     segments = _model_frames(timeline.segments, timeline.fps, model.config.fps)
     options = dict(steps=args.steps, guidance=args.guidance, bpe_fraction=args.bpe_fraction, seed=args.seed,
                    device=device, precision=args.precision, sampler=args.sampler, paths=timeline.paths,
                    path_heading=args.path_heading)
+    if args.source is not None:  # say what is kept before any work starts
+        from .editing import check_previous, plan_edit
+
+        check_previous(model, previous)
+        plan = plan_edit(previous, segments, args.regenerate, timeline.paths)
+        print(f"kept strips: {_indices(plan.kept)}; regenerated strips: {_indices(plan.regenerated)}", flush=True)
     with tqdm(total=args.steps, desc="denoising", unit="step", file=sys.stderr, dynamic_ncols=True) as bar:
         def progress(step: int, total: int) -> None:
             bar.total = total
             bar.update(step - bar.n)
 
         if args.source is not None:
-            from .editing import check_previous, plan_edit, regenerate
+            from .editing import regenerate
 
-            check_previous(model, previous)
-            plan = plan_edit(previous, segments, args.regenerate, timeline.paths)
-            print(f"kept strips: {_indices(plan.kept)}; regenerated strips: {_indices(plan.regenerated)}")
             motion = regenerate(model, previous, segments, strips=args.regenerate, progress=progress, **options)
         elif args.continue_from is not None:
             from .editing import continue_from

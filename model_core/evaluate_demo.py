@@ -88,10 +88,14 @@ def editing_report(model, scenes, reference, steps_list, args) -> str:
             lines += [f"Path following, {steps} steps" + (", heading along the tangent" if heading else "") + ":", "",
                       "| strip | path | mean distance (m) | max distance (m) | foot skating (m/s) |",
                       "|---|---|---:|---:|---:|"]
-            lines += [f"| {a} | {shape} | {mean:.3f} | {worst:.3f} | {skate:.3f} |"
+            lines += [f"| {a} | {shape} | {_metres(mean)} | {_metres(worst)} | {skate:.3f} |"
                       for a, shape, mean, worst, skate in rows]
             lines.append("")
     return "\n".join(lines)
+
+
+def _metres(value: float) -> str:
+    return "–" if value != value else f"{value:.4f}"
 
 
 def say(message: str) -> None:
@@ -116,7 +120,7 @@ def main(argv: list[str] | None = None) -> int:
             raise SystemExit(f"error: {error}") from None
     torch.set_num_threads(args.threads)
     started = time.perf_counter()
-    model = load_model(args.checkpoint, device=args.device)
+    model = load_model(args.checkpoint, device=args.device, precision=args.precision)
     say("building the real-clip reference ...")
     reference = build_reference(per_action=per_action, held_out_per_action=3 if args.quick else 10,
                                 sequences=20 if args.quick else 150)

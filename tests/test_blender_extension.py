@@ -90,7 +90,7 @@ def test_builder_validates_the_zip_and_leaves_dev_files_out(built_zip):
     assert check.returncode == 0, check.stdout + check.stderr
     names = zipfile.ZipFile(built_zip).namelist()
     for required in ("blender_manifest.toml", "__init__.py", "flowmdm_blender/generate.py", "operators/generate.py",
-                     "ui/panels.py", "model_core/composition.py"):
+                     "ui/panels.py", "model_core/composition.py", "model_core/data/demo_model.pt"):
         assert required in names
     for name in names:
         top = name.split("/")[0]
@@ -99,6 +99,7 @@ def test_builder_validates_the_zip_and_leaves_dev_files_out(built_zip):
         assert not name.endswith(".md") or name == "README.md", name
         assert not name.startswith(("model_core/training/", "model_core/evaluation/",
                                     "model_core/evaluate_demo.py", "model_core/bench.py")), name
+        assert not name.endswith(".train.pt"), name  # the demo model's training state stays in the repository
         assert not name.startswith("model_core/corpus/") or name in CORPUS_KEPT, name
     assert set(CORPUS_KEPT) <= set(names)
 
