@@ -51,13 +51,18 @@ print("TAKE" + json.dumps({"take": info.action_name, "frames": [info.frame_start
 from bl_ext.user_default.flowmdm.flowmdm_blender import armature, foot_lock_rig
 lock = foot_lock_rig.lock_feet(armature.find_armature(bpy.context.scene), bpy.context.scene)
 print("LOCK" + json.dumps({"keys": sorted(lock), "before": lock["before"], "after": lock["after"]}))
+# The strip list's vocabulary help (demo model) needs the corpus's phrase words, which the zip keeps too.
+from bl_ext.user_default.flowmdm import model_core
+print("VOCAB" + json.dumps({"unknown": model_core.unknown_words("moonwalk forward"),
+                            "known": len(model_core.known_actions())}))
 addon_utils.disable(name, default_set=True)
 print("DISABLED" + json.dumps({"scene_props_left": hasattr(bpy.types.Scene, "flowmdm_strips")}))
 """
 
 
-# the foot-skating measure (numpy only) and the corpus package's lazy __init__; no generator code
-CORPUS_KEPT = ("model_core/corpus/__init__.py", "model_core/corpus/quality.py")
+# the foot-skating measure and the phrase words (numpy only) and the corpus package's lazy __init__;
+# no generator code
+CORPUS_KEPT = ("model_core/corpus/__init__.py", "model_core/corpus/quality.py", "model_core/corpus/phrases.py")
 
 
 def _tagged(stdout: str, tag: str) -> dict:
@@ -120,5 +125,7 @@ def test_installs_from_the_zip_into_an_isolated_user_folder_and_registers(built_
     assert _tagged(run.stdout, "DISABLED") == {"scene_props_left": False}
     take = _tagged(run.stdout, "TAKE")
     assert take["take"] == "FlowMDM take 1 · seed 42" and take["frames"] == [1, 72] and take["excluded_loaded"] == []
+    vocabulary = _tagged(run.stdout, "VOCAB")
+    assert vocabulary == {"unknown": ["moonwalk"], "known": 15}
     lock = _tagged(run.stdout, "LOCK")
     assert lock["keys"] == ["after", "before", "contacts"] and 0 <= lock["after"] <= lock["before"]
