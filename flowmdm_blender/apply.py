@@ -14,7 +14,7 @@ import bpy
 import numpy as np
 
 from . import keyframes, takes, trajectories
-from .armature import (ARMATURE_NAME, RX90, add_proxy_body, add_smpl_mesh_from_file, build_smpl_armature,
+from .armature import (ARMATURE_NAME, add_proxy_body, add_smpl_mesh_from_file, build_smpl_armature,
                        find_armature, skeleton_of)
 from .engine import model_core
 from .properties import scene_fps
@@ -127,9 +127,9 @@ def _apply_motion(scene, motion, seed, skeleton, frame_start, show_trajectories,
         import torch
         joints = model_core.forward_kinematics(
             skeleton, torch.from_numpy(sampled.rotmats()), torch.from_numpy(sampled.translation), include_hands=True)
-        # model_core's world is Rx90 · armature space; the armature may have been moved since.
+        # model_core's world is armature space; the armature may have been moved since.
         mw = np.array(ob.matrix_world)
-        world = joints.numpy() @ RX90 @ mw[:3, :3].T + mw[:3, 3]
+        world = joints.numpy() @ mw[:3, :3].T + mw[:3, 3]
         reference = action[trajectories.JERK_REFERENCE_PROPERTY]
         trajectories.build_trajectories(scene, world, reference if trajectories.comparable_colors(scene) else None)
     else:

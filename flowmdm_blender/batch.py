@@ -5,6 +5,7 @@ From the repository root, with the project's environment (bpy module):
     python -m flowmdm_blender.batch TIMELINE.json --out scene.blend [--render preview.png]
         [--render-anim out.mp4] [--checkpoint P] [--clip P] [--steps N] [--seed S] [--device D]
         [--render-sheet sheet.png] [--summary summary.json] [--log-level warning]
+        [--target-rig RIG.blend[:OBJECT]] [--foot-lock] [--export take.fbx|.bvh|.glb]
     python -m flowmdm_blender.batch timelines/ --out scenes/ [--render previews/] [--shard 1/4]
 
 Without a timeline the bundled demo timeline is used. Run this way, the command first installs the
@@ -30,7 +31,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from . import batch_guard
+from . import batch_character, batch_guard
 from .batch_editing import add_edit_arguments, check_edit_arguments
 from .batch_guard import log
 from .engine import model_core
@@ -51,11 +52,12 @@ class Job:
     render: Path | None = None
     animation: Path | None = None
     sheet: Path | None = None
+    export: Path | None = None  # --export: the take as FBX / BVH / glb
     conflict: str | None = None  # why the job cannot run (some of its outputs exist already)
 
     def outputs(self) -> list[Path]:
         """Every requested output; the .blend is written last, so it marks a finished job."""
-        return [p for p in (self.render, self.animation, self.sheet, self.blend) if p is not None]
+        return [p for p in (self.render, self.animation, self.sheet, self.export, self.blend) if p is not None]
 
     def done(self) -> bool:
         return all(p.exists() for p in self.outputs())
@@ -83,6 +85,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--log-level", default="info", type=str.lower, choices=("debug", "info", "warning", "error"),
                         help="info (default) prints each output; warning and error only problems")
     add_edit_arguments(parser)  # --from / --regenerate (batch_editing.py)
+    batch_character.add_arguments(parser)  # --target-rig, --foot-lock, --export (batch_character.py)
     return parser
 
 
@@ -107,7 +110,7 @@ def parse_shard(text: str | None) -> tuple[int, int]:
 
 def _check_outputs(job: Job, args) -> None:
     """Symlinks, folders and the job's own inputs are refused whatever --overwrite says."""
-    inputs = [job.timeline, args.checkpoint, args.clip, args.smpl]
+    inputs = [job.timeline, args.checkpoint, args.clip, args.smpl, batch_character.rig_file(args)]
     resolved = [path.resolve() for path in job.outputs()]
     if len(set(resolved)) < len(resolved):
         raise BatchError(f"two outputs of {job.timeline.name} are the same file "
@@ -127,6 +130,7 @@ def plan_jobs(args) -> tuple[list[Job], list[Job]]:
     timeline = args.timeline or DEMO_TIMELINE
     if args.steps < 1:
         raise BatchError(f"--steps must be at least 1, got {args.steps}")
+    batch_character.check(args, BatchError)
     if timeline.is_dir():
         index, count = parse_shard(args.shard)
         files = sorted(timeline.glob("*.json"))
@@ -137,14 +141,16 @@ def plan_jobs(args) -> tuple[list[Job], list[Job]]:
         jobs = [Job(f, args.out / f"{f.stem}.blend",
                     args.render / f"{f.stem}.png" if args.render else None,
                     args.render_anim / f"{f.stem}.mp4" if args.render_anim else None,
-                    args.render_sheet / f"{f.stem}_sheet.png" if args.render_sheet else None)
+                    args.render_sheet / f"{f.stem}_sheet.png" if args.render_sheet else None,
+                    batch_character.export_path(args, f, folder=True))
                 for f in files if shard_of(f.name, count) == index]
     elif timeline.is_file():
         if args.shard is not None:
             raise BatchError("--shard splits a folder of timelines; TIMELINE is a single file")
         if args.out.suffix != ".blend":
             raise BatchError(f"--out {args.out}: expected a .blend file path")
-        jobs = [Job(timeline, args.out, args.render, args.render_anim, args.render_sheet)]
+        jobs = [Job(timeline, args.out, args.render, args.render_anim, args.render_sheet,
+                    batch_character.export_path(args, timeline, folder=False))]
     else:
         raise BatchError(f"timeline not found: {timeline}")
     for job in jobs:

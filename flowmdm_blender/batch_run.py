@@ -8,6 +8,7 @@ import os
 import sys
 import time
 
+from . import batch_character
 from .batch_editing import edit_request
 from .batch_guard import OutputTaken, log, output_locks
 from .batch_summary import base_record, skipped_record, write_summary
@@ -129,6 +130,10 @@ def run_job(job, args, settings, model_fps: float, record: dict) -> None:
     timings["generate"] = round(time.perf_counter() - clock, 3)
 
     clock = time.perf_counter()
+    record.update(batch_character.apply(args, scene, job))  # --target-rig, --foot-lock, --export
+    timings["character"] = round(time.perf_counter() - clock, 3)
+
+    clock = time.perf_counter()
     kept_path = scene.render.filepath
     for output, draw in ((job.render, render.render_preview), (job.animation, render.render_animation)):
         if output is None:
@@ -136,19 +141,19 @@ def run_job(job, args, settings, model_fps: float, record: dict) -> None:
         if draw is render.render_animation and not render.ffmpeg_available():
             output = draw(scene, output)  # a folder of PNG frames beside it (render_animation warns)
         else:
-            with model_core.atomic_output(output, overwrite=args.overwrite) as temporary, _without_blender_report():
+            with model_core.atomic_output(output, overwrite=args.overwrite) as temporary, without_blender_report():
                 draw(scene, temporary)
         scene.render.filepath = kept_path  # the saved scene must not name the temporary file
         log().info(f"rendered {output}")
     if job.sheet is not None:
         from .contact_sheet import render_contact_sheet
-        with model_core.atomic_output(job.sheet, overwrite=args.overwrite) as temporary, _without_blender_report():
+        with model_core.atomic_output(job.sheet, overwrite=args.overwrite) as temporary, without_blender_report():
             render_contact_sheet(scene, temporary, per_strip=args.sheet_frames)
         log().info(f"rendered {job.sheet}")
     timings["render"] = round(time.perf_counter() - clock, 3)
 
     clock = time.perf_counter()
-    with model_core.atomic_output(job.blend, overwrite=args.overwrite) as temporary, _without_blender_report():
+    with model_core.atomic_output(job.blend, overwrite=args.overwrite) as temporary, without_blender_report():
         bpy.ops.wm.save_as_mainfile(filepath=str(temporary), check_existing=False, copy=True)
     timings["save"] = round(time.perf_counter() - clock, 3)
     log().info(f"wrote {job.blend} ({info.action_name}, frames {info.frame_start}–{info.frame_end})")
@@ -156,7 +161,7 @@ def run_job(job, args, settings, model_fps: float, record: dict) -> None:
 
 
 @contextlib.contextmanager
-def _without_blender_report():
+def without_blender_report():
     """Blender prints 'Saved: <temporary>' for each file; the batch's own 'wrote' / 'rendered' lines name the
     real file. Blender's own stdout is muted for the block (warnings and errors go to stderr still)."""
     sys.stdout.flush()
@@ -180,10 +185,7 @@ def _quality(motion) -> dict:
     smoothness = {"peak_jerk": max((t["peak_jerk"] for t in transitions), default=None),
                   "area_under_jerk": float(np.mean([t["auj"] for t in transitions])) if transitions else None,
                   "transitions": transitions}
-    try:
-        skating = model_core.foot_skating(np.asarray(motion.joints)[:, :22], float(motion.fps))
-    except ImportError:  # an extension build without the corpus code
-        skating = None
+    skating = model_core.foot_skating(np.asarray(motion.joints)[:, :22], float(motion.fps))  # shipped in the zip
     return {"smoothness": smoothness, "foot_skating_m_per_s": skating}
 
 

@@ -4,7 +4,9 @@
       {"timeline", "status": done|skipped|failed|taken|cancelled, "inputs": {...}, "outputs": {...},
        "take", "seed", "settings": {...}, "frames": {"start", "end", "count", "fps"},
        "smoothness": {"peak_jerk", "area_under_jerk", "transitions": [...]}, "foot_skating_m_per_s",
-       "timings_s": {"generate", "render", "save", "total"}, "error"}]}
+       "target_rig": {"file", "object", "take"} | null,
+       "foot_lock": [{"armature", "skating_before_m_per_s", "skating_after_m_per_s", "contacts"}] | null,
+       "timings_s": {"generate", "character", "render", "save", "total"}, "error"}]}
 No bpy here.
 """
 from __future__ import annotations
@@ -13,6 +15,7 @@ import json
 import time
 from pathlib import Path
 
+from . import batch_character
 from .engine import model_core
 
 FORMAT = "flowmdm-batch-summary/1"
@@ -28,13 +31,14 @@ def base_record(job, args, status: str) -> dict:
         "timeline": job.timeline.name,
         "status": status,
         "inputs": {"timeline": _text(job.timeline), "checkpoint": _text(args.checkpoint), "clip": _text(args.clip),
-                   "smpl": _text(args.smpl)},
+                   "smpl": _text(args.smpl), "target_rig": _text(batch_character.rig_file(args))},
         "outputs": {"blend": _text(job.blend), "render": _text(job.render), "animation": _text(job.animation),
-                    "sheet": _text(job.sheet)},
+                    "sheet": _text(job.sheet), "export": _text(job.export)},
         "take": None, "seed": args.seed,
         "settings": {"steps": args.steps, "guidance": args.guidance, "bpe_fraction": args.bpe_fraction,
                      "device": args.device, "fps": args.fps},
-        "frames": None, "smoothness": None, "foot_skating_m_per_s": None, "timings_s": {}, "error": None,
+        "frames": None, "smoothness": None, "foot_skating_m_per_s": None, "target_rig": None, "foot_lock": None,
+        "timings_s": {}, "error": None,
     }
 
 
