@@ -76,7 +76,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--fps", type=float, help="scene frame rate (default: the model's)")
     parser.add_argument("--shard", help="i/n: process only the i-th of n slices of a folder (1 ≤ i ≤ n)")
     parser.add_argument("--overwrite", action="store_true", help="replace existing outputs")
-    # ---- pipeline options (issue 10): contact sheet, summary and logging
+    # ---- pipeline options: contact sheet, summary and logging
     parser.add_argument("--render-sheet", type=Path, help="labelled contact sheet PNG, one or two frames per strip "
                         "(a folder in folder mode)")
     parser.add_argument("--sheet-frames", type=int, default=2, choices=(1, 2), help="frames per strip on the sheet")

@@ -1,4 +1,4 @@
-"""The batch command's character options: --target-rig, --foot-lock, --export (issue 9), in one place.
+"""The batch command's character options: --target-rig, --foot-lock, --export, in one place.
 
 ``add_arguments`` extends the parser, ``check`` refuses bad values at planning (before anything runs),
 ``export_path`` names a job's export (one of its outputs, so it is locked, skipped and refused like the

@@ -1,4 +1,4 @@
-"""The batch's editing options (issue 8): the same --from / --regenerate as `python -m model_core
+"""The batch's editing options: the same --from / --regenerate as `python -m model_core
 compose`, with model_core.cli.compose's checks and messages; batch.py parses, batch_run.py generates."""
 from __future__ import annotations
 

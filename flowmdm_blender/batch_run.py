@@ -176,7 +176,8 @@ def without_blender_report():
 
 
 def _quality(motion) -> dict:
-    """Transition smoothness (PJ / AUJ at each boundary, FlowMDM §6.2) and foot skating of the raw motion."""
+    """Transition smoothness (PJ / AUJ at each boundary, as the official utils/metrics.py::evaluate_jerk)
+    and foot skating of the raw motion."""
     import numpy as np
 
     from .trajectories import transition_metrics

@@ -16,7 +16,7 @@ class FLOWMDM_PG_strip(bpy.types.PropertyGroup):
     text: StringProperty(name="Text", description="What the character does during this strip", default="walk forward")
     start: IntProperty(name="Start", description="First scene frame of the strip", default=1)
     duration: IntProperty(name="Duration", description="Length in scene frames", default=90, min=1)
-    # editing (issue 8): see README "Editing"
+    # editing: see README "Editing"
     lock: BoolProperty(name="Lock", description="Keep this strip's motion: Generate (Changed) and Regenerate "
                        "Selected never regenerate it", default=False)
     seed: IntProperty(name="Strip Seed", description="Seed used when this strip is regenerated (0: the scene's "

@@ -24,7 +24,7 @@ from .network.positional import Rotary, timestep_table
 FORMAT = "flowmdm-blender/1"
 TRAIN_FORMAT = "flowmdm-blender/train-1"  # a slim checkpoint's training state, in a file beside it
 OFFICIAL_MARKER_KEY = "seqTransEncoder.project_in.weight"
-# present in some official files, absent in others (spec §4.1): ignored either way
+# present in some official files, absent in others (utils/model_util.py load_model_wo_clip tolerates both): ignored either way
 TOLERATED_KEYS = ("t_pos_encoder.pe", "seqTransEncoder.attn_layers.rotary_pos_emb.last_timestep")
 # formula buffers: regenerated when absent (our own files leave them out to stay small)
 REGENERABLE_KEYS = ("sequence_pos_encoder.pe", "embed_timestep.sequence_pos_encoder.pe",
@@ -204,7 +204,7 @@ def _load_own(path: Path, payload: dict, clip_path, device) -> Checkpoint:
 
 
 def _build_text_encoder(spec: dict, clip_path, device):
-    from .text import build_text_encoder  # owner "env-text"; imported late: text pulls in open_clip
+    from .text import build_text_encoder  # imported late: text pulls in open_clip
     return build_text_encoder(spec, clip_path, device)
 
 

@@ -10,7 +10,7 @@ CLASSES = (*strips.CLASSES, *timeline_io.CLASSES, *generate.CLASSES, *editing.CL
 def register() -> None:
     for cls in CLASSES:
         bpy.utils.register_class(cls)
-    rig.register()  # the Character section's settings and operators (issue 9)
+    rig.register()  # the Character section's settings and operators
     bpy.app.handlers.load_pre.append(generate.stop_all_workers)
     bpy.app.handlers.load_post.append(generate.reset_job_state)
     generate.register_keymap()

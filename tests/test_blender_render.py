@@ -119,7 +119,7 @@ def test_the_camera_looks_at_the_characters_front(scene):
     assert to_camera[2] > 0
 
 
-# ---- contact sheet (issue 10) -----------------------------------------------------------------------------
+# ---- contact sheet --------------------------------------------------------------------------------------
 def _render_state(scene):
     r = scene.render
     return (r.engine, r.resolution_x, r.resolution_y, r.resolution_percentage, r.filepath, r.use_file_extension,

@@ -1,4 +1,4 @@
-"""Generate changes only what the user asked for: the six findings of issue 10, one test each.
+"""Generate changes only what the user asked for: six findings, one test each.
 
 The add-on knows its own collection, objects, meshes, material and markers by a tag it set, never by
 name; it restores mode, selection and active object; it touches the viewport colour type and the

@@ -215,7 +215,7 @@ def test_unknown_own_format_version(tmp_path):
         load_model(path)
 
 
-# ---- hostile or damaged files (issue 10) ------------------------------------------------------------------
+# ---- hostile or damaged files ---------------------------------------------------------------------------
 def _with_args(folder, **changes):
     args = json.loads((folder / "args.json").read_text())
     (folder / "args.json").write_text(json.dumps({**args, **changes}))

@@ -61,7 +61,7 @@ def test_feature_pipeline_reproduces_the_released_features(computed_features, go
 
 
 def test_feature_pipeline_tail_stays_within_the_documented_deviation(computed_features, golden_features):
-    # datasets.md §2.5: near the end the sigma-20 heading smoothing sees one frame fewer than the
+    # HumanML3D's motion_process.py: near the end the sigma-20 heading smoothing sees one frame fewer than the
     # original did, and deviations grow to "<= 1.3e-2" (two significant digits; 1.32e-2 measured here).
     tail = (computed_features - golden_features[:169]).abs().max().item()
     assert round(tail, 3) <= 1.3e-2

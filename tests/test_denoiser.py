@@ -16,7 +16,7 @@ torch.set_num_threads(1)
 
 
 def official_listing(J: int) -> dict[str, tuple[int, ...]]:
-    """The 132 keys and shapes of spec §4.2 (default hyperparameters, without CLIP)."""
+    """The 132 keys and shapes of the official state dict (default hyperparameters, without CLIP)."""
     keys = {
         "sequence_pos_encoder.pe": (5000, 1, 512),
         "embed_timestep.sequence_pos_encoder.pe": (5000, 1, 512),
@@ -53,7 +53,7 @@ def test_full_size_state_dict_matches_official_layout(dataset, J, params):
     expected = official_listing(J)
     assert len(expected) == 132
     assert listing == expected
-    assert sum(p.numel() for p in model.parameters()) == params   # spec §2.1, computed from the repo
+    assert sum(p.numel() for p in model.parameters()) == params   # the official model's count, computed from its code
 
 
 def test_timestep_table_is_interleaved_sin_cos():

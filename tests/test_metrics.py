@@ -13,7 +13,7 @@ def cubic_motion(frames, coefficients):
 
 
 def official_jerk(poses, lengths):
-    """The §6.2 procedure written out in numpy: velocity, acceleration, jerk, zero past length."""
+    """utils/metrics.py::evaluate_jerk written out in numpy: velocity, acceleration, jerk, zero past length."""
     jerk = np.diff(poses, n=3, axis=1)
     for i, length in enumerate(lengths):
         jerk[i, length - 3:] = 0

@@ -26,7 +26,7 @@ def test_known_rotation_about_z():
     q = rot.matrix_to_quaternion(r)
     s = math.sqrt(0.5)
     assert torch.allclose(q, torch.tensor([s, 0.0, 0.0, s], dtype=torch.float64), atol=1e-12)
-    # +90 degrees about X maps Y-up (x, y, z) to Z-up (x, -z, y) as CONTRACTS.md says.
+    # +90 degrees about X maps Y-up (x, y, z) to Z-up (x, -z, y), model_core's convention.
     rx = rot.axis_angle_to_matrix(torch.tensor([math.pi / 2, 0.0, 0.0], dtype=torch.float64))
     p = torch.tensor([0.1, 0.2, 0.3], dtype=torch.float64)
     assert torch.allclose(rx @ p, torch.tensor([0.1, -0.3, 0.2], dtype=torch.float64), atol=1e-12)

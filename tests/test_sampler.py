@@ -50,7 +50,7 @@ def test_bpe_switch_babel_at_1000_steps_gives_124_absolute_steps_first():
 
 
 def test_bpe_switch_humanml_follows_the_official_rule():
-    # s = 60: t = 941 is absolute, t = 940 is relative (spec §2.8)
+    # s = 60: t = 941 is absolute, t = 940 is relative (model/FlowMDM.py, BPE_Schedule)
     assert guidance.uses_absolute(941, 0.06) and not guidance.uses_absolute(940, 0.06)
     assert sum(_absolute_steps(diffusion.official_schedule(1000), 0.06)) == 59
 

@@ -105,7 +105,7 @@ def test_openai_torchscript_file_loads(reference, tmp_path):
     torch.testing.assert_close(encoder.encode(SHORT), reference_features(rounded, clip_tokenizer()(SHORT)))
 
 
-# ---- a TorchScript archive can never run code here (issue 10) -------------------------------------------
+# ---- a TorchScript archive can never run code here ----------------------------------------------------
 _PROBE_SCRIPT = textwrap.dedent("""
     import sys, torch
     probe = torch.library.Library("flowmdm_probe", "DEF")

@@ -154,7 +154,7 @@ def test_humanml_layout_missing_folder_is_explained(tmp_path):
 
 
 def test_babel_chains_follow_the_official_worked_example():
-    """datasets.md §1.4 worked example (fps 30, N = 300)."""
+    """The worked example of babel_flowmdm.py's BABEL segment chaining (fps 30, N = 300)."""
     labels = [("walk", 0, 2), ("transition", 2, 2.5), ("turn left", 2.5, 4), ("stand", 4, 4.2),
               ("jump", 4.2, 6), ("wave", 6.5, 7)]
     spans = label_segments({"frame_ann": {"labels": [

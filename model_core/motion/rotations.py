@@ -1,6 +1,6 @@
 """Rotation conversions on torch tensors with any leading dimensions.
 
-Conventions (see CONTRACTS.md): quaternions are (w, x, y, z); Babel's 6-D rotation is the first two
+Conventions: quaternions are (w, x, y, z); Babel's 6-D rotation is the first two
 ROWS of the matrix, HumanML3D's the first two COLUMNS. Every conversion is written to stay exact near
 the awkward angles (0 and pi), because motion data spends a lot of time near both.
 """

@@ -1,6 +1,6 @@
 """FlowMDM hyperparameters: one dataclass, filled from the official `args.json` or stored in our checkpoints.
 
-Architecture fields follow the official model (spec §2.1). Inference defaults (fps, BPE fraction, guidance,
+Architecture fields follow the official model (utils/model_util.py get_model_args, utils/parser_util.py). Inference defaults (fps, BPE fraction, guidance,
 trained segment range) depend on the dataset and are filled in `__post_init__` when left as None.
 """
 from __future__ import annotations
@@ -10,7 +10,7 @@ import warnings
 from dataclasses import dataclass
 from typing import Any
 
-# Per-dataset defaults (spec §1.5, §2.1, §3.5, §6.1):
+# Per-dataset defaults (runners/README.md's generate commands, utils/parser_util.py, runners/eval.py):
 # - fps: Babel 30, HumanML3D 20.
 # - bpe_fraction: the README's bpe_denoising_step over 1000 steps (Babel 125, HumanML3D 60).
 # - guidance: the README's guidance_param (Babel 1.5, HumanML3D 2.5).

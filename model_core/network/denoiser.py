@@ -1,4 +1,5 @@
-"""FlowMDM denoiser (spec §2), with module names that reproduce the official state-dict keys (spec §4.2).
+"""FlowMDM denoiser (the official model/FlowMDM.py, FlowMDM), with module names that reproduce the official
+state-dict keys (what utils/model_util.py load_model_wo_clip loads).
 
     cond[f]  = TimestepMLP(pe[t]) + embed_text(text feature of f's segment)            [B, T, d]
     x        = project_in(poseEmbedding(x_t)) + APE(position in segment) * (1 - w)       [B, T, d]

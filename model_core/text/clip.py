@@ -1,6 +1,7 @@
 """CLIP ViT-B/32 text features for the official FlowMDM checkpoints, from a local weights file.
 
-FlowMDM conditions on OpenAI CLIP's pooled 512-d text feature (spec §2.3). OpenAI's `clip` package
+FlowMDM conditions on OpenAI CLIP's pooled 512-d text feature (the official model/base_models.py,
+TextConditionalModel). OpenAI's `clip` package
 is not on PyPI, so the same architecture is built with open_clip (QuickGELU, as OpenAI trained it)
 and the user's weights file is loaded into its text tower; the visual tower is never materialised.
 Nothing here reaches the network: the model is built with `pretrained=None` on the meta device and
@@ -24,7 +25,7 @@ from .torchvision_compat import import_open_clip
 CLIP_ENV_VAR = "FLOWMDM_CLIP"
 CLIP_FILE_NAMES = ("ViT-B-32.pt", "open_clip_model.safetensors", "open_clip_pytorch_model.bin")
 CONTEXT_LENGTH = 77
-HML_CONTEXT_LENGTH = 22  # HumanML3D: at most 20 BPE tokens plus start/end (spec §2.3)
+HML_CONTEXT_LENGTH = 22  # HumanML3D: at most 20 BPE tokens plus start/end (model/base_models.py)
 ENCODE_BATCH = 64
 
 # Keys a CLIP checkpoint carries that the text tower does not use.

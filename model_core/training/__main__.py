@@ -92,7 +92,7 @@ def new_model(args: argparse.Namespace, codec) -> FlowMDM:
     else:
         if args.clip is None:
             raise SystemExit(f"--dataset {dataset_name} conditions on CLIP: pass --clip ViT-B-32.pt")
-        # Full 77-token captions, as the official training embeddings were computed (spec §2.3).
+        # Full 77-token captions, as the official training embeddings were computed (model/base_models.py).
         model.text_encoder = build_text_encoder({"kind": "clip", "config": {"hml_20_tokens": False}},
                                                 args.clip, args.device)
     model.codec = codec

@@ -1,4 +1,4 @@
-"""Babel in the layout FlowMDM reads (datasets.md §1): chains of consecutive action labels as samples.
+"""Babel in the layout FlowMDM reads (data_loaders/amass/babel_flowmdm.py, BABEL): chains of consecutive action labels as samples.
 
 `babel-smplh-30fps-male/{split}.pth.tar` is a joblib pickle: a list of dicts with `poses` [T, 66+],
 `trans` [T, 3] (Z-up), `fps` and `babel_id`; `babel-teach/{split}.json` maps babel ids to `frame_ann`

@@ -1,4 +1,4 @@
-"""HumanML3D in its published layout (datasets.md §2): new_joint_vecs/*.npy, texts/*.txt, Mean/Std, splits.
+"""HumanML3D in its published layout (as data_loaders/humanml/data/dataset.py reads it): new_joint_vecs/*.npy, texts/*.txt, Mean/Std, splits.
 
 Like the official loader: clips of 40 <= T < 200 frames; a caption line `caption#tokens#start#end` with
 start = end = 0 covers the whole clip, other lines make a sub-clip `[int(start*20), int(end*20))`; clips of

@@ -1,4 +1,4 @@
-"""FlowMDM training (spec §3.5): x0 loss on valid frames, uniform timesteps, BPE training, CFG dropout.
+"""FlowMDM training (the official utils/training_loop.py TrainLoop, runners/train.py): x0 loss on valid frames, uniform timesteps, BPE training, CFG dropout.
 
 Each sample is a relative (RPE) sample with probability `bpe_training_ratio`, attending across segments;
 otherwise it is absolute (segment mask + per-segment APE). Each segment's text is dropped with probability
