@@ -27,7 +27,6 @@ ATTRIBUTE = "jerk_color"
 RING = 8
 # (name, joint index in SMPL order, tube radius in metres)
 TRACKS = (("root", 0, 0.02), ("left_hand", 20, 0.015), ("right_hand", 21, 0.015))
-TRANSITION_WINDOW = 30  # frames around each boundary (Babel's transition length, 1 s at 30 fps)
 
 
 def _frames_along(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -238,18 +237,20 @@ def refresh_trajectories(source, scene: bpy.types.Scene | None = None) -> list[b
     return build_trajectories(scene, source, reference)
 
 
-def transition_metrics(motion, window: int = TRANSITION_WINDOW, frame_start: int | None = None,
+def transition_metrics(motion, window: int | None = None, frame_start: int | None = None,
                        target_fps: float | None = None) -> list[dict]:
-    """Peak Jerk and Area Under the Jerk in a ``window``-frame window around each segment boundary
-    (FlowMDM §6.2: window [m − L//2, m + L − L//2), clipped to the motion), at the model's fps."""
+    """Peak Jerk and Area Under the Jerk in a ``window``-frame window (default model_core.TRANSITION_FRAMES)
+    around each segment boundary, at the model's fps; a boundary whose window does not fit in the motion
+    is left out, as the evaluation leaves it out (model_core.transition_window)."""
     import torch
     joints = torch.as_tensor(as_numpy(motion.joints)[:, :22])
     reference = model_core.JERK_REFERENCE["humanml" if motion.dataset == "humanml" else "babel"]
     results = []
     for i, boundary in enumerate(int(b) for b in motion.boundaries):
-        start, end = max(0, boundary - window // 2), min(len(joints), boundary + window - window // 2)
-        if end - start < 4:  # third differences need four frames
+        span = model_core.transition_window(boundary, len(joints), window or model_core.TRANSITION_FRAMES)
+        if span is None:
             continue
+        start, end = span
         curve = model_core.jerk_curve(joints[None, start:end])
         entry = {"index": i, "frame": boundary, "from": motion.texts[i], "to": motion.texts[i + 1],
                  "peak_jerk": float(model_core.peak_jerk(curve)),

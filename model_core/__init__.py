@@ -32,6 +32,7 @@ _EXPORTS = {
     "axis_angle_to_matrix": "motion.rotations", "continuous_quaternions": "motion.rotations",
     "per_joint_jerk": "motion.metrics", "jerk_curve": "motion.metrics", "peak_jerk": "motion.metrics",
     "area_under_jerk": "motion.metrics", "JERK_REFERENCE": "motion.metrics",
+    "TRANSITION_FRAMES": "motion.metrics", "transition_window": "motion.metrics",
     "foot_skating": "corpus.quality",
     # cli/: the command line's options, edit checks and no-clobber output files, shared with the batch
     "add_sampling_arguments": "cli.options",

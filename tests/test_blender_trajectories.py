@@ -121,6 +121,19 @@ def test_transition_metrics_per_boundary_are_stored_for_the_panel(scene):
     assert json.loads(ob["flowmdm_transitions"]) == stored
 
 
+def test_panel_and_evaluation_leave_out_the_same_boundary_windows():
+    """One rule for both: the boundary 10 frames in has no full 30-frame window, so neither measures it
+    (the panel used to clip it to frames 0-25, a shorter curve whose AUJ compares with nothing)."""
+    from model_core.evaluation.transitions import smoothness, transition_windows
+
+    motion = synthetic_motion(frames=90, lengths=[10, 50, 30], seed=21)
+    panel = trajectories.transition_metrics(motion)
+    windows = transition_windows(motion.joints[:, :22], motion.boundaries)
+    assert [entry["frame"] for entry in panel] == [60] and len(windows) == 1
+    peak, area = smoothness(windows, metrics.JERK_REFERENCE["babel"])
+    assert panel[0]["peak_jerk"] == pytest.approx(peak, rel=1e-5) and panel[0]["auj"] == pytest.approx(area, rel=1e-5)
+
+
 def test_refresh_follows_the_armature_where_the_user_moved_it(scene):
     motion = synthetic_motion(frames=30, seed=15)
     apply.apply_motion(scene, motion, seed=0, frame_start=1)

@@ -1,6 +1,7 @@
 """Transition smoothness: Peak Jerk and Area Under the Jerk over windows centred at segment boundaries.
 
-FlowMDM's protocol (spec §6.1/§6.2): for each internal boundary m, the window [m - L//2, m + L - L//2)
+FlowMDM's protocol (the official runners/eval.py and data_loaders/datasets_composition.py cut the
+windows, utils/metrics.py::evaluate_jerk scores them): for each internal boundary m, the window [m - L//2, m + L - L//2)
 with L = 30 frames (1 s at 30 fps, the Babel setting); the jerk curve is the per-frame max over the 22
 joints of the L1 norm of the third difference (no fps scaling), averaged over all windows; PJ is its
 maximum, AUJ the sum over the curve of |J(t) - J_GT|. J_GT here is measured on the corpus's own real
@@ -12,9 +13,7 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from ..motion.metrics import area_under_jerk, jerk_curve, peak_jerk
-
-TRANSITION_FRAMES = 30
+from ..motion.metrics import TRANSITION_FRAMES, area_under_jerk, jerk_curve, peak_jerk, transition_window
 
 
 def boundaries_of(lengths: Sequence[int]) -> list[int]:
@@ -25,13 +24,12 @@ def boundaries_of(lengths: Sequence[int]) -> list[int]:
 def transition_windows(joints, boundaries: Iterable[int], length: int = TRANSITION_FRAMES) -> np.ndarray:
     """Windows [N, length, 22, 3] of `joints` [T, 22, 3], one per boundary m: frames [m - length//2, m + length - length//2).
 
-    Boundaries whose window would run past either end of the motion are skipped (as the official
-    code never builds them: its segments are longer than half the window).
+    Boundaries whose window would run past either end of the motion are skipped (``transition_window``,
+    the rule the Blender panel uses too).
     """
     joints = np.asarray(joints, dtype=np.float64)
-    half = length // 2
-    windows = [joints[m - half: m + length - half] for m in boundaries
-               if m - half >= 0 and m + length - half <= joints.shape[0]]
+    spans = [transition_window(int(m), joints.shape[0], length) for m in boundaries]
+    windows = [joints[span[0]:span[1]] for span in spans if span is not None]
     if not windows:
         return np.zeros((0, length) + joints.shape[1:])
     return np.stack(windows)

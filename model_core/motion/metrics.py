@@ -1,4 +1,5 @@
-"""Transition smoothness metrics: the jerk curve, Peak Jerk and Area Under the Jerk (FlowMDM §6.2).
+"""Transition smoothness metrics: the jerk curve, Peak Jerk and Area Under the Jerk (the official
+utils/metrics.py::evaluate_jerk and data_loaders/humanml/utils/metrics.py::calculate_jerk).
 
 The paper's numbers use per-frame finite differences (no fps scaling), the L1 norm over xyz, the max
 over the 22 body joints and the mean over samples; these functions reproduce exactly that. Inputs may
@@ -10,6 +11,21 @@ from torch import Tensor
 
 # Jerk of real motion, hard-coded in the official evaluation (metres per frame^3 at the dataset's fps).
 JERK_REFERENCE = {"humanml": 0.033031363, "babel": 0.016383045}
+
+# L, the transition length: Babel's (1 s at 30 fps), as the official runners/eval.py is run for Babel.
+TRANSITION_FRAMES = 30
+
+
+def transition_window(boundary: int, frames: int, length: int = TRANSITION_FRAMES) -> tuple[int, int] | None:
+    """Frames [m - L//2, m + L - L//2) around boundary m of a ``frames``-long motion, or None where that
+    runs past either end.
+
+    The one rule for the panel and the evaluation: a window that does not fit is skipped, never clipped.
+    The official evaluation (data_loaders/datasets_composition.py) only cuts full windows, so every jerk
+    curve has L - 3 points; a clipped window's AUJ would sum fewer points and not compare with the others.
+    """
+    start, end = boundary - length // 2, boundary + length - length // 2
+    return (start, end) if start >= 0 and end <= frames else None
 
 
 def _third_difference(joints: Tensor) -> Tensor:
