@@ -14,7 +14,7 @@ import importlib
 _EXPORTS = {
     # the composition layer (this folder): load, compose, edit, timelines, vocabulary
     "load_model": "checkpoint", "load_checkpoint": "checkpoint", "save_checkpoint": "checkpoint",
-    "CheckpointError": "checkpoint", "DEMO_CHECKPOINT": "demo",
+    "CheckpointError": "checkpoint", "DEMO_CHECKPOINT": "demo", "LoadedModel": "loaded_model",
     "compose": "composition", "Motion": "composition", "Cancelled": "composition", "resolve_device": "composition",
     "regenerate": "editing", "continue_from": "editing", "plan_edit": "editing", "EditPlan": "editing",
     "EditError": "editing",

@@ -16,6 +16,7 @@ from typing import Any
 
 import torch
 
+from .loaded_model import LoadedModel
 from .network.config import FlowMDMConfig
 from .network.denoiser import FlowMDM
 from .network.fast_bf16 import prepare_for_precision
@@ -39,20 +40,20 @@ class CheckpointError(ValueError):
 
 @dataclass
 class Checkpoint:
-    model: FlowMDM
+    model: LoadedModel
     kind: str                        # "official" | "own"
     train_state: dict | None = None  # optimizer state, step, ... for resuming training (own format only)
     extra: dict | None = None
 
 
 def load_model(path: str | os.PathLike, clip_path: str | os.PathLike | None = None,
-               device: str | torch.device = "cpu", precision: str = "fp32") -> FlowMDM:
-    """The model (eval mode, on `device`) with `text_encoder` and `codec` attached.
+               device: str | torch.device = "cpu", precision: str = "fp32") -> LoadedModel:
+    """The network (eval mode, on `device`), its text encoder and its codec.
 
-    precision "bf16" (or "auto" on a CPU with native bf16) prepares it for bf16 once (fast_bf16.py).
+    precision "bf16" (or "auto" on a CPU with native bf16) prepares the network for bf16 once (fast_bf16.py).
     """
     model = load_checkpoint(path, clip_path, device).model
-    prepare_for_precision(model, precision, device)
+    prepare_for_precision(model.network, precision, device)
     return model
 
 
@@ -87,7 +88,7 @@ def read_train_state(path: str | os.PathLike) -> dict | None:
     return payload["train_state"]
 
 
-def save_checkpoint(path: str | os.PathLike, model: FlowMDM, train_state: dict | None = None,
+def save_checkpoint(path: str | os.PathLike, model: LoadedModel, train_state: dict | None = None,
                     extra: dict | None = None, slim: bool = False) -> Path:
     """Write the own format (config inside; optional train_state for resuming). Atomic: tmp file + rename.
 
@@ -97,7 +98,7 @@ def save_checkpoint(path: str | os.PathLike, model: FlowMDM, train_state: dict |
     if slim and train_state is not None:
         _atomic_save({"format": TRAIN_FORMAT, "train_state": train_state}, train_state_path(path))
         train_state = None
-    state = {k: v.detach().cpu() for k, v in model.state_dict().items() if k not in REGENERABLE_KEYS}
+    state = {k: v.detach().cpu() for k, v in model.network.state_dict().items() if k not in REGENERABLE_KEYS}
     payload = {
         "format": FORMAT,
         "config": model.config.to_dict(),
@@ -176,14 +177,13 @@ def _load_official(path: Path, state: dict, clip_path, device) -> Checkpoint:
         config = FlowMDMConfig.from_args_json(args)
     except (json.JSONDecodeError, UnicodeDecodeError, ValueError, TypeError) as error:
         raise CheckpointError(f"{args_path}: {error}") from None
-    model = FlowMDM(config)
-    load_weights(model, state, source=str(path), tolerate_extra=True)
-    model.to(device).eval()
-    model.text_encoder = _build_text_encoder(
+    network = FlowMDM(config)
+    load_weights(network, state, source=str(path), tolerate_extra=True)
+    network.to(device).eval()
+    text_encoder = _build_text_encoder(
         {"kind": "clip", "config": {"hml_20_tokens": config.dataset == "humanml"}, "state_dict": None},
         clip_path, device)
-    model.codec = _bundled_codec(config.dataset)
-    return Checkpoint(model=model, kind="official")
+    return Checkpoint(model=LoadedModel(network, text_encoder, _bundled_codec(config.dataset)), kind="official")
 
 
 def _load_own(path: Path, payload: dict, clip_path, device) -> Checkpoint:
@@ -194,12 +194,13 @@ def _load_own(path: Path, payload: dict, clip_path, device) -> Checkpoint:
         config = FlowMDMConfig.from_dict(payload["config"])
     except (TypeError, ValueError) as error:
         raise CheckpointError(f"{path}: stored config is invalid ({error})") from None
-    model = FlowMDM(config)
-    load_weights(model, payload["model"], source=str(path))
-    model.to(device).eval()
+    network = FlowMDM(config)
+    load_weights(network, payload["model"], source=str(path))
+    network.to(device).eval()
+    text_encoder = None
     if payload.get("text_encoder") is not None:
-        model.text_encoder = _build_text_encoder(payload["text_encoder"], clip_path, device)
-    model.codec = _codec_from_entry(payload.get("normalization"), config.dataset)
+        text_encoder = _build_text_encoder(payload["text_encoder"], clip_path, device)
+    model = LoadedModel(network, text_encoder, _codec_from_entry(payload.get("normalization"), config.dataset))
     return Checkpoint(model=model, kind="own", train_state=payload.get("train_state"), extra=payload.get("extra"))
 
 

@@ -148,12 +148,12 @@ def resolve_device(device: str | torch.device) -> torch.device:
 def _encode_texts(model, texts: list[str], device: torch.device) -> torch.Tensor:
     """[1, S, clip_dim]; the encoders' `encode` runs without gradients and encodes each distinct text once."""
     if model.text_encoder is None:
-        raise ValueError("the model has no text encoder attached; load it with load_model(path)")
+        raise ValueError("the model has no text encoder; load it with load_model(path)")
     return model.text_encoder.encode(texts).to(device=device, dtype=torch.float32)[None]
 
 
-def _model_device(model) -> torch.device:
-    parameter = next(model.parameters(), None)
+def _model_device(network: torch.nn.Module) -> torch.device:
+    parameter = next(network.parameters(), None)
     return parameter.device if parameter is not None else torch.device("cpu")
 
 
@@ -200,24 +200,24 @@ def denoise_frames(model, options: SamplingOptions, text_features: torch.Tensor,
     `keep` holds frames of an earlier result (editing); the result equals it exactly where its
     weight is 1. `path` holds a root path's channels, applied on top.
     """
-    config, device = model.config, options.device
-    if _model_device(model) != device:
-        model.to(device)
+    config, device, network = model.config, options.device, model.network
+    if _model_device(network) != device:
+        network.to(device)
     schedule = chain_schedule(options.steps, options.sampler, config.diffusion_steps)
     x_T = torch.randn((1, sum(lengths), config.feature_dim), generator=generator).to(device)
-    denoise = GuidedDenoiser(model, text_features, torch.tensor([lengths], device=device), options.guidance,
-                             options.bpe_fraction, schedule.num_timesteps, options.precision.context_for(model))
+    denoise = GuidedDenoiser(network, text_features, torch.tensor([lengths], device=device), options.guidance,
+                             options.bpe_fraction, schedule.num_timesteps, options.precision.context_for(network))
     alphas = official_schedule(config.diffusion_steps, config.diffusion_steps).alphas_cumprod
     for known in (keep, path):
         if known is not None:
             denoise = inpainted(denoise, known.to(device).batched(), alphas, generator)
     denoise = cancellable(denoise, cancel, schedule.num_steps)
-    was_training = model.training
-    model.eval()
+    was_training = network.training
+    network.eval()
     try:
         x0 = sampler_named(options.sampler)(denoise, x_T, schedule, generator=generator, callback=callback)
     finally:
-        model.train(was_training)
+        network.train(was_training)
     if keep is not None:  # the last step's posterior mean is x̂0 up to rounding: make it exact
         weight = keep.weight.to(device)[None]
         x0 = blend_known(x0, keep.values.to(device)[None], weight if weight.dtype == torch.bool else weight == 1)
@@ -233,7 +233,7 @@ def motion_from_features(model, features: torch.Tensor, texts: list[str], length
                   rotations=rotations.float().numpy(), translation=translation.float().numpy(),
                   fps=float(model.config.fps), lengths=list(lengths), texts=list(texts),
                   boundaries=np.cumsum(lengths)[:-1].tolist(), dataset=model.config.dataset,
-                  model_id=model_fingerprint(model),
+                  model_id=model_fingerprint(model.network),
                   paths=list(paths) if paths and any(p is not None for p in paths) else [])
 
 

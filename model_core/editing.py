@@ -71,9 +71,9 @@ def check_previous(model, previous: Motion) -> None:
     if abs(previous.fps - config.fps) > 1e-6 or previous.dataset != config.dataset:
         raise EditError(f"the previous result is {previous.dataset} at {previous.fps:g} fps but this model is "
                         f"{config.dataset} at {config.fps:g} fps; edit it with the model that made it")
-    if previous.model_id and previous.model_id != model_fingerprint(model):
+    if previous.model_id and previous.model_id != model_fingerprint(model.network):
         raise EditError(f"the previous result was made by another model (fingerprint {previous.model_id}, this "
-                        f"one is {model_fingerprint(model)}); load the checkpoint that made it")
+                        f"one is {model_fingerprint(model.network)}); load the checkpoint that made it")
     if sum(previous.lengths) != len(previous.features):
         raise EditError(f"the previous result is inconsistent: its lengths sum to {sum(previous.lengths)} frames "
                         f"but it holds {len(previous.features)}")

@@ -57,9 +57,10 @@ def tiny_checkpoint_path(tmp_path_factory):
     """A tiny random Babel-format model with a tiny learned text encoder, in the project's own format."""
     from model_core.text import LearnedTextConfig, LearnedTextEncoder
     from model_factory import tiny_model, write_own_checkpoint
+    from model_core.loaded_model import LoadedModel
 
     model = tiny_model(seed=0)
-    model.text_encoder = LearnedTextEncoder(LearnedTextConfig(dim=32, layers=1, heads=2, ff_size=64)).eval()
+    model = LoadedModel(model, LearnedTextEncoder(LearnedTextConfig(dim=32, layers=1, heads=2, ff_size=64)).eval())
     return str(write_own_checkpoint(tmp_path_factory.mktemp("tiny-ckpt") / "tiny.pt", model))
 
 

@@ -7,6 +7,7 @@ from pathlib import Path
 import torch
 
 from model_core.checkpoint import save_checkpoint
+from model_core.loaded_model import LoadedModel
 from model_core.network.config import FlowMDMConfig
 from model_core.network.denoiser import FlowMDM
 
@@ -40,5 +41,7 @@ def write_official_checkpoint(folder: str | Path, config: FlowMDMConfig, seed: i
     return path
 
 
-def write_own_checkpoint(path: str | Path, model: FlowMDM, train_state: dict | None = None) -> Path:
+def write_own_checkpoint(path: str | Path, model: FlowMDM | LoadedModel, train_state: dict | None = None) -> Path:
+    """A bare network is saved without a text encoder and with its dataset's bundled codec."""
+    model = model if isinstance(model, LoadedModel) else LoadedModel(model)
     return save_checkpoint(path, model, train_state=train_state)

@@ -65,8 +65,9 @@ def test_batch_from_keeps_unchanged_strips(tmp_path, capsys, old_npz, tiny_check
 def test_batch_from_a_result_of_another_model_is_refused(tmp_path, capsys, old_npz, flowmdm_extension):
     from model_core.text import LearnedTextConfig, LearnedTextEncoder
     from model_factory import tiny_model, write_own_checkpoint
+    from model_core.loaded_model import LoadedModel
     other = tiny_model(seed=1)
-    other.text_encoder = LearnedTextEncoder(LearnedTextConfig(dim=32, layers=1, heads=2, ff_size=64)).eval()
+    other = LoadedModel(other, LearnedTextEncoder(LearnedTextConfig(dim=32, layers=1, heads=2, ff_size=64)).eval())
     checkpoint = write_own_checkpoint(tmp_path / "other.pt", other)
     installed = importlib.import_module("bl_ext.user_default.flowmdm.flowmdm_blender.batch")
     out = tmp_path / "x.blend"

@@ -8,6 +8,7 @@ from flowmdm_blender import action_compat, apply, takes
 from model_core.motion import metrics
 from model_core.motion import rotations
 from model_core.motion import skeleton as sk
+from model_core.loaded_model import LoadedModel
 from motion_factory import fk, synthetic_motion
 
 pytestmark = pytest.mark.blender
@@ -171,8 +172,7 @@ def test_a_motion_composed_by_a_tiny_model_is_keyed_and_posed_as_its_joints(scen
 
     model = tiny_model(seed=0)
     torch.manual_seed(0)
-    model.text_encoder = LearnedTextEncoder(LearnedTextConfig(dim=32, layers=1, heads=2, ff_size=64)).eval()
-    model.codec = BabelCodec.bundled()
+    model = LoadedModel(model, LearnedTextEncoder(LearnedTextConfig(dim=32, layers=1, heads=2, ff_size=64)).eval(), BabelCodec.bundled())
     motion = compose(model, [("walk forward", 32), ("wave the right hand", 30)], steps=2, seed=1, precision="fp32")
     info = apply.apply_motion(scene, motion, seed=1, frame_start=1)
     ob = scene.objects["FlowMDM SMPL"]

@@ -5,6 +5,7 @@ import pytest
 import torch
 
 from model_core.checkpoint import CheckpointError, load_checkpoint, load_model, save_checkpoint
+from model_core.loaded_model import LoadedModel
 from model_core.network.config import FlowMDMConfig
 from model_factory import tiny_config, tiny_model, write_official_checkpoint, write_own_checkpoint
 
@@ -19,8 +20,10 @@ def sample_inputs(J=135, lengths=(7, 9, 6), seed=0):
 
 
 def predictions(model, inputs):
+    """x0 of a network, or of a loaded model's network, both ways (absolute and relative)."""
+    network = model.network if isinstance(model, LoadedModel) else model
     with torch.no_grad():
-        return [model.predict_x0(*inputs, absolute=a) for a in (True, False)]
+        return [network.predict_x0(*inputs, absolute=a) for a in (True, False)]
 
 
 # ---- args.json ------------------------------------------------------------------------------------------
@@ -61,7 +64,7 @@ def test_full_size_official_checkpoint_loads_with_identical_outputs(tmp_path):
     assert len(state) == 132 and "clip_model.positional_embedding" not in state
     assert json.loads((tmp_path / "args.json").read_text())["rpe_horizon"] == 100
     model = load_model(path)
-    assert model.config == config and not model.training
+    assert model.config == config and not model.network.training
     reference = model_from_state(state, config)
     inputs = sample_inputs()
     for loaded, expected in zip(predictions(model, inputs), predictions(reference, inputs)):
@@ -170,23 +173,23 @@ def test_bad_files_give_clear_errors(tmp_path):
 def test_own_format_round_trip_with_config_codec_and_train_state(tmp_path):
     from model_core.motion.codecs import BabelCodec
     model = tiny_model(seed=5, dataset="procedural", rpe_horizon=6)
-    model.codec = BabelCodec.from_stats(torch.linspace(-1, 1, 135), torch.linspace(0.5, 2, 135))
+    codec = BabelCodec.from_stats(torch.linspace(-1, 1, 135), torch.linspace(0.5, 2, 135))
     optimizer = torch.optim.AdamW(model.parameters(), lr=1e-4)
     model.train()
     model.forward_train(*sample_inputs()[:4], relative_mask=torch.tensor([True])).square().mean().backward()
     optimizer.step()
     model.eval()
     train_state = {"step": 1, "optimizer": optimizer.state_dict(), "seed": 0}
-    path = write_own_checkpoint(tmp_path / "ckpt" / "demo.pt", model, train_state)
+    path = write_own_checkpoint(tmp_path / "ckpt" / "demo.pt", LoadedModel(model, codec=codec), train_state)
 
     loaded = load_checkpoint(path)
     assert loaded.kind == "own" and loaded.model.config == model.config
     assert all(torch.equal(a, b) for a, b in zip(predictions(loaded.model, sample_inputs()),
                                                  predictions(model, sample_inputs())))
-    assert torch.equal(loaded.model.codec.mean, model.codec.mean)
-    assert torch.equal(loaded.model.codec.std, model.codec.std)
+    assert torch.equal(loaded.model.codec.mean, codec.mean)
+    assert torch.equal(loaded.model.codec.std, codec.std)
     assert loaded.train_state["step"] == 1
-    resumed = torch.optim.AdamW(loaded.model.parameters(), lr=1e-4)
+    resumed = torch.optim.AdamW(loaded.model.network.parameters(), lr=1e-4)
     resumed.load_state_dict(loaded.train_state["optimizer"])
     first = next(iter(resumed.state.values()))
     assert torch.equal(first["exp_avg"], next(iter(optimizer.state.values()))["exp_avg"])
@@ -196,9 +199,8 @@ def test_own_format_round_trip_with_config_codec_and_train_state(tmp_path):
 
 def test_own_format_keeps_a_learned_text_encoder(tmp_path):
     from model_core.text import LearnedTextConfig, LearnedTextEncoder
-    model = tiny_model()
     torch.manual_seed(0)
-    model.text_encoder = LearnedTextEncoder(LearnedTextConfig()).eval()
+    model = LoadedModel(tiny_model(), LearnedTextEncoder(LearnedTextConfig()).eval())
     path = save_checkpoint(tmp_path / "m.pt", model, extra={"command": "train --seed 0"})
     loaded = load_checkpoint(path)
     assert isinstance(loaded.model.text_encoder, LearnedTextEncoder)

@@ -11,6 +11,7 @@ from model_factory import tiny_model, write_own_checkpoint
 from model_core.cli import compose as cli
 from model_core.motion.codecs import BabelCodec
 from model_core.text import LearnedTextConfig, LearnedTextEncoder
+from model_core.loaded_model import LoadedModel
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -19,8 +20,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def checkpoint(tmp_path_factory):
     path = tmp_path_factory.mktemp("ckpt") / "tiny.pt"
     model = tiny_model(seed=0)
-    model.text_encoder = LearnedTextEncoder(LearnedTextConfig(dim=32, layers=1, heads=2, ff_size=64))
-    model.codec = BabelCodec.bundled()
+    model = LoadedModel(model, LearnedTextEncoder(LearnedTextConfig(dim=32, layers=1, heads=2, ff_size=64)), BabelCodec.bundled())
     write_own_checkpoint(path, model)
     return path
 

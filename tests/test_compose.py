@@ -12,6 +12,7 @@ from model_core.motion.codecs import BabelCodec, HumanMLCodec, to_z_up
 from model_core.composition import Cancelled, Motion, compose, resolve_device
 from model_core.motion.skeleton import default_skeleton, forward_kinematics
 from model_core.text import LearnedTextConfig, LearnedTextEncoder
+from model_core.loaded_model import LoadedModel
 
 SEGMENTS = [("walk forward", 36), ("jump in place", 30), ("wave the right hand", 40)]
 
@@ -19,8 +20,7 @@ SEGMENTS = [("walk forward", 36), ("jump in place", 30), ("wave the right hand",
 def _equipped(model, codec):
     """A tiny random model with what load_model attaches: a text encoder and the dataset's codec."""
     torch.manual_seed(0)
-    model.text_encoder = LearnedTextEncoder(LearnedTextConfig(dim=32, layers=1, heads=2, ff_size=64)).eval()
-    model.codec = codec
+    model = LoadedModel(model, LearnedTextEncoder(LearnedTextConfig(dim=32, layers=1, heads=2, ff_size=64)).eval(), codec)
     return model
 
 
@@ -95,7 +95,7 @@ def test_progress_and_cancel(babel_model):
 def test_the_model_keeps_its_training_mode(babel_model):
     babel_model.train()
     compose(babel_model, SEGMENTS, steps=2)
-    assert babel_model.training
+    assert babel_model.network.training and babel_model.text_encoder.training
     babel_model.eval()
 
 

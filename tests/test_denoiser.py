@@ -207,14 +207,21 @@ def test_bf16_autocast_runs_and_returns_float32():
     assert (low - reference).abs().max() < 0.05 * reference.abs().max()
 
 
-def test_attachments_stay_out_of_the_state_dict():
-    model = tiny_model()
-    keys = set(model.state_dict())
-    model.text_encoder = torch.nn.Linear(3, 3)             # even an nn.Module is only attached
-    model.codec = object()
-    assert set(model.state_dict()) == keys
+def test_the_text_encoder_and_codec_are_held_beside_the_network():
+    """LoadedModel holds them side by side: the network's state dict is its own, .to / .eval reach both."""
+    from model_core.loaded_model import LoadedModel
+    network = tiny_model()
+    keys = set(network.state_dict())
+    model = LoadedModel(network, torch.nn.Linear(3, 3), object())
+    assert set(model.network.state_dict()) == keys and not hasattr(network, "text_encoder")
+    assert model.config is network.config
+    model.train()
+    assert network.training and model.text_encoder.training
+    model.eval().to(torch.float64)
+    assert not network.training and not model.text_encoder.training
+    assert model.text_encoder.weight.dtype == torch.float64
     with pytest.raises(ValueError, match="attention must be one of"):
-        model.attention = "flash"
+        network.attention = "flash"
 
 
 @pytest.mark.parametrize("change,message", [
@@ -346,8 +353,9 @@ def test_load_model_prepares_bf16_once(tmp_path):
     from model_factory import write_official_checkpoint
     path = write_official_checkpoint(tmp_path, FlowMDMConfig.tiny())
     plain, prepared = load_model(path), load_model(path, precision="bf16")
+    plain, prepared = plain.network, prepared.network
     assert plain.bf16_plan is None and prepared.bf16_plan is not None
-    assert (load_model(path, precision="auto").bf16_plan is not None) == cpu_has_native_bf16()
+    assert (load_model(path, precision="auto").network.bf16_plan is not None) == cpu_has_native_bf16()
     state, prepared_state = plain.state_dict(), prepared.state_dict()
     assert all(torch.equal(state[k], prepared_state[k]) and prepared_state[k].dtype == state[k].dtype
                for k in state)                                        # fp32 weights untouched, same keys

@@ -17,14 +17,14 @@ from model_core.diffusion.inpainting import KnownFeatures, inpainted
 from model_core.motion.path_features import PathConstraint, humanml_path
 from model_core.motion.paths import positions_along, validate_path
 from model_core.text import LearnedTextConfig, LearnedTextEncoder
+from model_core.loaded_model import LoadedModel
 
 SEGMENTS = [("walk forward", 40), ("jump in place", 36), ("wave the right hand", 40), ("squat", 36)]
 
 
 def _equipped(model, codec):
     torch.manual_seed(0)
-    model.text_encoder = LearnedTextEncoder(LearnedTextConfig(dim=32, layers=1, heads=2, ff_size=64)).eval()
-    model.codec = codec
+    model = LoadedModel(model, LearnedTextEncoder(LearnedTextConfig(dim=32, layers=1, heads=2, ff_size=64)).eval(), codec)
     return model
 
 

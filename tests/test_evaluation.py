@@ -15,6 +15,7 @@ from model_core.evaluation.scenarios import HELD_OUT_CLIP_SEED, LIBRARY_SEED, he
 from model_core.evaluation.transitions import smoothness, transition_windows
 from model_core.motion.metrics import jerk_curve
 from model_core.text.learned import LearnedTextConfig, LearnedTextEncoder
+from model_core.loaded_model import LoadedModel
 
 
 def test_classifier_recognises_held_out_real_clips():
@@ -69,8 +70,7 @@ def test_held_out_compositions_are_reproducible_and_well_formed():
 def tiny_checkpoint(tmp_path_factory):
     model = tiny_model(seed=0, dataset="procedural")
     torch.manual_seed(0)
-    model.text_encoder = LearnedTextEncoder(LearnedTextConfig(buckets=256, dim=32, layers=1, heads=2, ff_size=64)).eval()
-    model.codec = BabelCodec.bundled()
+    model = LoadedModel(model, LearnedTextEncoder(LearnedTextConfig(buckets=256, dim=32, layers=1, heads=2, ff_size=64)).eval(), BabelCodec.bundled())
     return write_own_checkpoint(tmp_path_factory.mktemp("evaluation") / "tiny.pt", model)
 
 

@@ -14,6 +14,7 @@ from model_core.training.data import collate
 from model_core.training.feet import contact_mask, decoded_joints, foot_contact_loss, velocity_loss
 from model_core.training.loop import TrainConfig, train, training_loss
 from model_core.training.procedural import procedural_dataset
+from model_core.loaded_model import LoadedModel
 
 
 @pytest.fixture(scope="module")
@@ -24,9 +25,8 @@ def corpus():
 def corpus_model(codec, seed: int = 0) -> FlowMDM:
     torch.manual_seed(seed)
     model = FlowMDM(FlowMDMConfig.tiny(dataset="procedural", rpe_horizon=8))
-    model.text_encoder = LearnedTextEncoder(LearnedTextConfig(buckets=64, dim=32, layers=1, heads=2, ff_size=32,
-                                                              ngram_buckets=64))
-    model.codec = codec
+    model = LoadedModel(model, LearnedTextEncoder(LearnedTextConfig(buckets=64, dim=32, layers=1, heads=2, ff_size=32,
+                                                              ngram_buckets=64)), codec)
     return model
 
 
@@ -80,7 +80,7 @@ def test_the_terms_add_to_the_x0_loss_and_zero_weights_are_the_old_loss_exactly(
     batch = collate(dataset.samples[:3])
     schedule = official_schedule(1000, 1000)
     predicted = batch.features + 0.3 * torch.randn(batch.features.shape, generator=torch.Generator().manual_seed(1))
-    monkeypatch.setattr(model, "forward_train", lambda *args, **kwargs: predicted)
+    monkeypatch.setattr(model.network, "forward_train", lambda *args, **kwargs: predicted)
 
     def loss(**weights):
         return training_loss(model, batch, schedule, torch.Generator().manual_seed(0), **weights)[0]

@@ -17,6 +17,7 @@ from model_core.training.babel_data import babel_dataset, chains, contiguous_dur
 from model_core.training.data import MotionDataset, MotionSample, collate
 from model_core.training.humanml_data import humanml_dataset
 from model_core.training.loop import TrainConfig, train, training_loss
+from model_core.loaded_model import LoadedModel
 
 TEXTS = ["walk forward", "jump in place", "wave the right hand"]
 
@@ -41,8 +42,7 @@ def structured_dataset(n: int = 24, seed: int = 0) -> MotionDataset:
 def tiny_trainable_model(seed: int = 0) -> FlowMDM:
     torch.manual_seed(seed)
     model = FlowMDM(FlowMDMConfig.tiny(dataset="procedural", rpe_horizon=8))
-    model.text_encoder = LearnedTextEncoder(LearnedTextConfig(buckets=64, dim=32, layers=1, heads=2, ff_size=32))
-    model.codec = BabelCodec.bundled()
+    model = LoadedModel(model, LearnedTextEncoder(LearnedTextConfig(buckets=64, dim=32, layers=1, heads=2, ff_size=32)), BabelCodec.bundled())
     return model
 
 
@@ -94,7 +94,7 @@ def test_root_weight_rescales_the_root_channels_of_the_loss(monkeypatch, root_we
         error = torch.zeros(135)
         error[:root] = float(in_root)
         error[root:] = float(not in_root)
-        monkeypatch.setattr(model, "forward_train", lambda *args, **kwargs: batch.features + error)
+        monkeypatch.setattr(model.network, "forward_train", lambda *args, **kwargs: batch.features + error)
         loss = training_loss(model, batch, schedule, torch.Generator().manual_seed(0), root_weight=root_weight)[0]
         assert loss.item() == pytest.approx(want, rel=1e-6)
 
@@ -121,7 +121,7 @@ def test_resumed_run_equals_uninterrupted_run(tmp_path):
     resumed.text_encoder.requires_grad_(True)
     train(resumed, data, TrainConfig(steps=6, batch_size=4, save_every=100), tmp_path / "b.pt",
           resume_state=checkpoint.train_state, log=lambda _: None, progress=False)
-    for (name, p), q in zip(straight.state_dict().items(), resumed.state_dict().values()):
+    for (name, p), q in zip(straight.network.state_dict().items(), resumed.network.state_dict().values()):
         torch.testing.assert_close(p, q, rtol=0, atol=1e-6, msg=name)
     for p, q in zip(straight.text_encoder.state_dict().values(), resumed.text_encoder.state_dict().values()):
         torch.testing.assert_close(p, q, rtol=0, atol=1e-6)

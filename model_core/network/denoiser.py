@@ -160,13 +160,11 @@ class FlowMDM(nn.Module):
         self.seqTransEncoder = SequenceTransformer(config)
         self.output_process = PoseOutput(d, config.feature_dim)
         self.attention = attention
-        self.text_encoder = None      # object with encode(texts) -> [N, clip_dim]; set by load_model
-        self.codec = None             # BabelCodec | HumanMLCodec; set by load_model
         self.bf16_plan = None         # fast_bf16.Bf16Plan once prepared (load_model(precision="bf16"))
 
     def __setattr__(self, name: str, value) -> None:
-        if name in ("text_encoder", "codec", "bf16_plan"):
-            # attachments, not submodules: they stay out of state_dict(), .to() and .parameters()
+        if name == "bf16_plan":
+            # the network's own bf16 preparation, not a submodule: it stays out of state_dict() and .to()
             object.__setattr__(self, name, value)
             return
         if name == "attention" and value not in ATTENTION_IMPLEMENTATIONS:

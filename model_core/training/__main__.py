@@ -14,6 +14,7 @@ import torch
 
 from .. import demo
 from ..checkpoint import load_checkpoint, read_train_state, train_state_path
+from ..loaded_model import LoadedModel
 from ..corpus.phrases import PHRASINGS, split_words
 from ..network.config import FlowMDMConfig
 from ..network.denoiser import FlowMDM
@@ -76,7 +77,7 @@ def phrasing_of(args: argparse.Namespace) -> str:
     return args.phrasing or ("rich" if args.preset == "demo2" else "fixed")
 
 
-def new_model(args: argparse.Namespace, codec) -> FlowMDM:
+def new_model(args: argparse.Namespace, codec) -> LoadedModel:
     dataset_name = args.dataset
     if args.preset in ("demo", "demo2"):
         config = demo.demo_config(dataset_name)
@@ -84,19 +85,18 @@ def new_model(args: argparse.Namespace, codec) -> FlowMDM:
         config = FlowMDMConfig.tiny(dataset=dataset_name, feature_dim=None)
     else:
         config = FlowMDMConfig(dataset=dataset_name)
-    model = FlowMDM(config)
+    network = FlowMDM(config)
     if dataset_name == "procedural":
         text_config = {"demo": demo.demo_text_config, "demo2": demo.demo2_text_config}.get(
             args.preset, lambda: LearnedTextConfig(buckets=512, dim=32, layers=1, heads=2, ff_size=64))()
-        model.text_encoder = LearnedTextEncoder(text_config)
+        text_encoder = LearnedTextEncoder(text_config)
     else:
         if args.clip is None:
             raise SystemExit(f"--dataset {dataset_name} conditions on CLIP: pass --clip ViT-B-32.pt")
         # Full 77-token captions, as the official training embeddings were computed (model/base_models.py).
-        model.text_encoder = build_text_encoder({"kind": "clip", "config": {"hml_20_tokens": False}},
-                                                args.clip, args.device)
-    model.codec = codec
-    return model
+        text_encoder = build_text_encoder({"kind": "clip", "config": {"hml_20_tokens": False}},
+                                          args.clip, args.device)
+    return LoadedModel(network, text_encoder, codec)
 
 
 def training_vocabulary(dataset) -> tuple[str, ...]:
@@ -137,7 +137,7 @@ def main(argv: list[str] | None = None) -> int:
     if isinstance(model.text_encoder, LearnedTextEncoder):
         model.text_encoder.to(args.device)
         model.text_encoder.vocabulary = training_vocabulary(dataset)
-    n_params = sum(p.numel() for p in model.parameters())
+    n_params = sum(p.numel() for p in model.network.parameters())
     print(f"model: {n_params / 1e6:.2f} M denoiser parameters, config {model.config.to_dict()}")
     train(model, dataset, config, args.out, resume_state=resume_state, slim=args.slim)
     print(f"saved {args.out}")

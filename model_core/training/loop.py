@@ -90,7 +90,7 @@ def training_loss(model, batch: Batch, schedule, generator: torch.Generator, bf1
     drop = torch.rand(batch.lengths.shape, generator=generator) < cfg.cond_mask_prob
     text = batch_text_features(model, batch)
     with torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=bf16):
-        x0_hat = model.forward_train(x_t, t.to(device), text, batch.lengths, relative.to(device), drop.to(device))
+        x0_hat = model.network.forward_train(x_t, t.to(device), text, batch.lengths, relative.to(device), drop.to(device))
     weights = channel_weights(model, root_weight).to(device)                          # [D], all 1.0 at weight 1
     error = ((x0_hat.float() - batch.features) ** 2 * weights).mean(dim=-1) * batch.valid  # [B, T]
     per_sample = error.sum(dim=1) / batch.valid.sum(dim=1).clamp_min(1)
@@ -103,7 +103,7 @@ def training_loss(model, batch: Batch, schedule, generator: torch.Generator, bf1
 
 
 def trainable_parameters(model) -> list[torch.nn.Parameter]:
-    params = list(model.parameters())
+    params = list(model.network.parameters())
     if isinstance(model.text_encoder, torch.nn.Module):
         params += [p for p in model.text_encoder.parameters() if p.requires_grad]
     return params
@@ -124,7 +124,7 @@ def train(model, dataset: MotionDataset, config: TrainConfig, out_path: str | Pa
         raise ValueError(f"dataset {dataset.name} has {dataset.feature_dim}-D features but the model expects "
                          f"{model.config.feature_dim}-D")
     schedule = official_schedule(model.config.diffusion_steps, model.config.diffusion_steps)
-    device = next(model.parameters()).device
+    device = next(model.network.parameters()).device
     params = trainable_parameters(model)
     optimizer = torch.optim.AdamW(params, lr=config.lr, weight_decay=config.weight_decay)
     generator = torch.Generator().manual_seed(config.seed)
@@ -138,9 +138,7 @@ def train(model, dataset: MotionDataset, config: TrainConfig, out_path: str | Pa
         return {"optimizer": optimizer.state_dict(), "generator": generator.get_state(), "step": step,
                 "history": history, "train_config": config.to_dict()}
 
-    model.train()
-    if isinstance(model.text_encoder, torch.nn.Module):
-        model.text_encoder.train()
+    model.train()  # the network and a learned text encoder
     band_sum, band_count = torch.zeros(TIMESTEP_BANDS), torch.zeros(TIMESTEP_BANDS)
     started = time.perf_counter()
     bar = tqdm(total=config.steps, initial=step, disable=not progress, desc="train", unit="step")
