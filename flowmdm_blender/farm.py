@@ -1,0 +1,228 @@
+"""The batch on a Ray cluster: one task per timeline, run by workers that keep Blender and the model loaded.
+
+    python -m flowmdm_blender.farm TIMELINES/ --out SCENES/ [--render PREVIEWS/] [--address ADDR]
+        [--gpus-per-job N] [--cpus-per-job N] [--workers N] [--retries N]   + every option of the batch
+
+Without --address a local Ray cluster is started on this machine (loopback only, no dashboard); with one
+(`ray start --head` / `ray start --address ...`, or `auto`) the command joins that cluster. Every path must
+be the same on every machine (a shared folder). Jobs are planned as the batch plans them (finished jobs are
+skipped, so re-submitting a folder does only what is left); each worker is a Ray actor holding a Blender
+session (farm_worker.py); a job whose worker dies is re-run on another worker (outputs are atomic and
+locked, so a half-written file never counts). One progress bar over all jobs; --summary writes the batch's
+summary format with a `worker` entry per job. Exit codes as the batch: 0 all done or skipped, 1 a job
+failed after its retries, 2 bad arguments (or Ray not installed), 130 / 143 cancelled.
+Ray is optional (requirements-farm.txt) and never imported by the extension.
+"""
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import sys
+import time
+from collections import deque
+from pathlib import Path
+
+from . import batch, batch_guard
+from .batch_guard import log
+from .batch_summary import base_record, skipped_record, write_summary
+from .engine import model_core
+
+RAY_MISSING = ("the farm needs Ray, an optional dependency: install it with "
+               "`.venv/bin/python -m pip install -r requirements-farm.txt` (or run the sequential "
+               "`python -m flowmdm_blender.batch`)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The batch's parser (every batch option, same meaning) plus the cluster's options."""
+    parser = batch.build_parser()
+    parser.prog = "python -m flowmdm_blender.farm"
+    parser.description = "Compose FlowMDM timelines into .blend scenes on a Ray cluster, one task per timeline."
+    farm = parser.add_argument_group("farm (Ray)")
+    farm.add_argument("--address", help="a running Ray cluster to join (host:port, or auto); default: start a "
+                      "local cluster on this machine")
+    farm.add_argument("--cpus-per-job", type=float, default=1.0, help="CPUs reserved per worker (default 1)")
+    farm.add_argument("--gpus-per-job", type=float, default=0.0, help="GPUs reserved per worker (default 0)")
+    farm.add_argument("--workers", type=int, help="worker processes (default: as many as the cluster's CPUs "
+                      "and GPUs fit)")
+    farm.add_argument("--retries", type=int, default=2, help="re-runs of a job whose worker died (default 2)")
+    return parser
+
+
+def _absolute(args) -> None:
+    """Workers may start in another folder (or on another machine): every path becomes absolute."""
+    for name, value in vars(args).items():
+        if isinstance(value, Path):
+            setattr(args, name, value.absolute())
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    args.started = time.time()
+    batch_guard.configure_logging(args.log_level)
+    _absolute(args)
+    for name in ("cpus_per_job", "gpus_per_job", "retries"):
+        if getattr(args, name) < 0:
+            log().error(f"--{name.replace('_', '-')} must be 0 or more, got {getattr(args, name)}")
+            return 2
+    if args.workers is not None and args.workers < 1:
+        log().error(f"--workers must be at least 1, got {args.workers}")
+        return 2
+    try:
+        jobs, skipped = batch.plan_jobs(args)
+        batch.check_edit_arguments(args, args.timeline or batch.DEMO_TIMELINE)
+    except (batch.BatchError, ValueError) as error:
+        log().error(str(error))
+        return 2
+    for job in skipped:
+        log().info(f"skipped {job.timeline.name}: {job.blend} exists (pass --overwrite to replace it)")
+    if not jobs:
+        log().info("nothing to do")
+        _summarise(args, [skipped_record(job, args) for job in skipped], 0)
+        return 0
+    try:
+        import ray
+    except ImportError:
+        log().error(RAY_MISSING)
+        return 2
+    for folder in batch_guard.remove_stale_user_folders():
+        log().info(f"removed {folder}, left by a batch run that was killed")
+    try:
+        with batch_guard.cancellable():
+            return _run_on_cluster(ray, args, jobs, skipped)
+    except (batch_guard.Cancelled, KeyboardInterrupt) as cancel:
+        print("cancelled", file=sys.stderr, flush=True)
+        return cancel.exit_code if isinstance(cancel, batch_guard.Cancelled) else 130
+
+
+def _connect(ray, args) -> None:
+    environment = {"env_vars": {"PYTHONPATH": os.pathsep.join(filter(None, [str(batch.REPO_ROOT),
+                                                                            os.environ.get("PYTHONPATH")]))}}
+    quiet = dict(logging_level=logging.WARNING, log_to_driver=args.log_level == "debug", runtime_env=environment)
+    if args.address:
+        ray.init(address=args.address, **quiet)
+    else:  # the embedded default: this machine only, nothing listening beyond loopback
+        ray.init(include_dashboard=False, _node_ip_address="127.0.0.1", **quiet)
+
+
+def _worker_count(ray, args, jobs: int) -> int:
+    if args.workers is not None:
+        return min(args.workers, jobs)
+    resources = ray.cluster_resources()
+    fits = [int(resources.get("CPU", 1) // args.cpus_per_job)] if args.cpus_per_job else []
+    if args.gpus_per_job:
+        fits.append(int(resources.get("GPU", 0) // args.gpus_per_job))
+    return max(1, min([jobs, *fits]))
+
+
+def _run_on_cluster(ray, args, jobs: list, skipped: list) -> int:
+    from .farm_worker import ComposeWorker
+
+    _connect(ray, args)
+    worker_class = ray.remote(ComposeWorker).options(num_cpus=args.cpus_per_job, num_gpus=args.gpus_per_job,
+                                                     max_restarts=0)
+    worker_level = "error" if args.log_level == "error" else "warning"  # the driver reports each job
+    records: dict[int, dict] = {}
+    attempts = {index: 0 for index in range(len(jobs))}
+    queue = deque(range(len(jobs)))
+    running: dict = {}  # future -> (worker, job index)
+    workers = [worker_class.remote(worker_level) for _ in range(_worker_count(ray, args, len(jobs)))]
+    idle = list(workers)
+    bar = _bar(len(jobs), len(skipped))
+    try:
+        while queue or running:
+            while queue and idle:
+                index, worker = queue.popleft(), idle.pop()
+                attempts[index] += 1
+                running[worker.run.remote(args, dict(vars(jobs[index])), attempts[index])] = (worker, index)
+            [future], _ = ray.wait(list(running), num_returns=1)
+            worker, index = running.pop(future)
+            try:
+                records[index] = ray.get(future)
+                idle.append(worker)
+            except ray.exceptions.RayActorError as error:  # the worker process died: re-run the job elsewhere
+                workers.remove(worker)
+                replacement = worker_class.remote(worker_level)
+                workers.append(replacement)
+                idle.append(replacement)
+                reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+                if attempts[index] <= args.retries:
+                    log().warning(f"{jobs[index].timeline.name}: its worker died ({reason}); retrying "
+                                  f"({attempts[index]}/{args.retries})")
+                    queue.append(index)
+                    continue
+                records[index] = {**base_record(jobs[index], args, "failed"),
+                                  "error": f"its worker died {attempts[index]} times; last: {reason}"}
+            _report(records[index], bar)
+    except BaseException:  # cancelled: the summary still says how far it got
+        for _, index in running.values():
+            records[index] = {**base_record(jobs[index], args, "cancelled"), "error": "cancelled"}
+        _finish(args, jobs, skipped, records, cancelled=True)
+        raise
+    finally:
+        if bar is not None:
+            bar.close()
+        _stop(ray, args, workers)
+    return _finish(args, jobs, skipped, records)
+
+
+def _bar(total: int, skipped: int):
+    """One bar over every job to run (nothing above log level info, plain lines without tqdm)."""
+    if log().getEffectiveLevel() > logging.INFO:
+        return None
+    try:
+        from tqdm import tqdm
+    except ImportError:
+        return None
+    if skipped:
+        log().info(f"{skipped} finished job(s) skipped, {total} to run")
+    return tqdm(total=total, desc="farm", unit="job", file=sys.stderr)
+
+
+def _report(record: dict, bar) -> None:
+    if record["status"] == "done":
+        where = record.get("worker", {})
+        log().info(f"wrote {record['outputs']['blend']} ({record['take']}; worker {where.get('host')}:"
+                   f"{where.get('pid')})")
+    elif record["status"] == "skipped":
+        log().info(f"skipped {record['timeline']}: finished by another process")
+    else:
+        log().error(f"{record['timeline']}: {record['status']}: {record['error']}")
+    if bar is not None:
+        bar.update(1)
+
+
+def _stop(ray, args, workers: list) -> None:
+    """Let workers remove their temporary folders, then leave (a local cluster is shut down)."""
+    try:
+        ray.get([worker.close.remote() for worker in workers], timeout=30)
+    except Exception:  # a dead worker's folder is removed at the next start
+        pass
+    for worker in workers:
+        try:
+            ray.kill(worker)
+        except Exception:  # already gone
+            pass
+    ray.shutdown()
+
+
+def _finish(args, jobs: list, skipped: list, records: dict, cancelled: bool = False) -> int:
+    """Remove what dead workers left (temporaries), write the summary in the folder's order; the exit code."""
+    for folder in {path.parent for job in jobs for path in job.outputs()}:
+        model_core.remove_stale_temporaries(folder)
+    ordered = [records.get(i) or {**base_record(job, args, "cancelled"), "error": "not started"}
+               for i, job in enumerate(jobs)]
+    code = None if cancelled else 1 if any(r["status"] not in ("done", "skipped") for r in ordered) else 0
+    everything = sorted([skipped_record(job, args) for job in skipped] + ordered, key=lambda r: r["timeline"])
+    _summarise(args, everything, code)
+    return 130 if code is None else code
+
+
+def _summarise(args, records: list[dict], code: int | None) -> None:
+    if args.summary is not None:
+        log().info(f"summary {write_summary(args, records, code)}")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
