@@ -3,7 +3,7 @@ VENV_PY     := .venv/bin/python
 VENV_PY_42  := .venv-bpy42/bin/python
 PYTEST_ARGS ?= -q
 
-.PHONY: setup setup-bpy42 test test-main test-blender-42 demo bench
+.PHONY: setup setup-bpy42 setup-farm test test-main test-blender-42 demo bench
 
 setup:
 	bash scripts/setup_env.sh main
@@ -11,10 +11,14 @@ setup:
 setup-bpy42:
 	bash scripts/setup_env.sh bpy42
 
+# Ray for the farm (optional for users, installed for the tests: tests/test_farm.py).
+setup-farm:
+	bash scripts/setup_env.sh farm
+
 # Everything on bpy 5.0.1, then the Blender tests again on Blender 4.2 LTS.
 test: test-main test-blender-42
 
-test-main: setup
+test-main: setup-farm
 	$(VENV_PY) -m pytest $(PYTEST_ARGS)
 
 test-blender-42: setup-bpy42

@@ -1,10 +1,11 @@
 #!/usr/bin/env bash
 # Make the project's Python environments from nothing, or do nothing when they are up to date.
 #
-#   scripts/setup_env.sh [main|bpy42|all]     (default: all)
+#   scripts/setup_env.sh [main|bpy42|farm|all]     (default: all)
 #
 #   main  -> .venv        from requirements.txt        (bpy 5.0.1: the product, the tests, the demo)
 #   bpy42 -> .venv-bpy42  from requirements-bpy42.txt  (bpy 4.2 LTS: the Blender tests again)
+#   farm  -> .venv        plus requirements-farm.txt    (Ray, optional: python -m flowmdm_blender.farm)
 #
 # Each environment records the hash of its requirements file (and of the Python that made it) in
 # .requirements.sha256; a matching stamp means "already satisfied", so repeated runs cost nothing.
@@ -50,9 +51,29 @@ make_env() {
   echo "setup_env: $venv ready in $((SECONDS - start)) s ($(du -sh "$venv" | cut -f1))"
 }
 
+# Optional extras on top of an environment made by make_env, with their own stamp beside its.
+add_requirements() {
+  local venv=$1 requirements=$2
+  local stamp="$venv/.${requirements%.txt}.sha256"
+  local want
+  want=$( { sha256sum "$requirements"; "$venv/bin/python" -c 'import sys; print(sys.version)'; } | sha256sum | cut -d' ' -f1)
+  if [[ -f "$stamp" && "$(cat "$stamp")" == "$want" ]]; then
+    echo "setup_env: $venv has $requirements"
+    return
+  fi
+  local start=$SECONDS
+  echo "setup_env: installing $requirements into $venv"
+  "$venv/bin/python" -m pip install --quiet --requirement "$requirements"
+  "$venv/bin/python" -m pip check
+  echo "$want" > "$stamp"
+  echo "setup_env: $requirements ready in $((SECONDS - start)) s"
+}
+
 case "${1:-all}" in
   main)  make_env .venv requirements.txt ;;
   bpy42) make_env .venv-bpy42 requirements-bpy42.txt ;;
-  all)   make_env .venv requirements.txt; make_env .venv-bpy42 requirements-bpy42.txt ;;
-  *)     echo "usage: scripts/setup_env.sh [main|bpy42|all]" >&2; exit 2 ;;
+  farm)  make_env .venv requirements.txt; add_requirements .venv requirements-farm.txt ;;
+  all)   make_env .venv requirements.txt; add_requirements .venv requirements-farm.txt
+         make_env .venv-bpy42 requirements-bpy42.txt ;;
+  *)     echo "usage: scripts/setup_env.sh [main|bpy42|farm|all]" >&2; exit 2 ;;
 esac

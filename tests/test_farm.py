@@ -1,0 +1,232 @@
+"""The farm: the batch on a Ray cluster started here on loopback, a worker killed mid-job, and the Flamenco job type.
+
+Deselect with `-m "not farm"`. Ray comes from requirements-farm.txt (`make test` installs it).
+"""
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flowmdm_blender import farm
+
+pytestmark = pytest.mark.farm
+
+ROOT = Path(__file__).resolve().parents[1]
+FLAMENCO_JOB = ROOT / "farm" / "flamenco" / "flowmdm_compose.js"
+TIMELINES = [(("walk forward", "jump in place"), (40, 35)), (("turn left", "squat"), (45, 30)),
+             (("wave the right hand", "walk backward", "kick"), (30, 40, 30)), (("jumping jacks",), (50,)),
+             (("raise both arms", "stand still"), (35, 35)), (("walk forward", "turn left", "walk forward"), (30, 30, 30))]
+
+
+def farm_env(**extra):
+    env = dict(os.environ, OMP_NUM_THREADS="1", **extra)
+    env.pop("BLENDER_USER_RESOURCES")  # each worker (and the batch) makes its own temporary user folder
+    return env
+
+
+def write_timelines(folder: Path) -> Path:
+    folder.mkdir()
+    for i, (texts, lengths) in enumerate(TIMELINES):
+        (folder / f"shot_{i:02d}.json").write_text(json.dumps({"text": list(texts), "lengths": list(lengths)}))
+    return folder
+
+
+def run(module, *argv, **env):
+    return subprocess.run([sys.executable, "-m", module, *map(str, argv)], cwd=ROOT, env=farm_env(**env),
+                          capture_output=True, text=True, timeout=300)
+
+
+def take_features(blend: Path) -> np.ndarray:
+    """The saved motion: the features kept on the take's action (take_source.py), read back with bpy."""
+    import bpy
+
+    bpy.ops.wm.open_mainfile(filepath=str(blend))
+    try:
+        [features] = [np.array(a["flowmdm_edit_features"], dtype=np.float32) for a in bpy.data.actions
+                      if "flowmdm_edit_features" in a]
+        return features
+    finally:
+        bpy.ops.wm.read_homefile(use_empty=True)
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    """`ray start --head` on loopback with 2 CPUs, in its own temp folder; stopped with the module."""
+    pytest.importorskip("ray", reason="Ray is optional: pip install -r requirements-farm.txt")
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    temp = tempfile.mkdtemp(prefix="ray", dir="/tmp")  # short: Ray's socket paths must fit 107 bytes
+    head = subprocess.Popen([str(Path(sys.executable).parent / "ray"), "start", "--head", "--block",
+                             "--node-ip-address", "127.0.0.1", "--port", str(port), "--num-cpus", "2",
+                             "--include-dashboard", "false", "--disable-usage-stats", "--temp-dir", temp],
+                            env=farm_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    address = f"127.0.0.1:{port}"
+    deadline = time.monotonic() + 120
+    while True:
+        try:
+            socket.create_connection(("127.0.0.1", port), timeout=1).close()
+            break
+        except OSError:
+            assert head.poll() is None and time.monotonic() < deadline, head.stderr.read().decode()[-2000:]
+            time.sleep(0.3)
+    yield address
+    head.send_signal(signal.SIGTERM)  # --block: stopping it stops the cluster it started (and only that one)
+    try:
+        head.wait(timeout=60)
+    except subprocess.TimeoutExpired:
+        head.kill()
+    shutil.rmtree(temp, ignore_errors=True)
+
+
+def kill_a_worker_mid_job(out: Path, process: subprocess.Popen, timeout: float = 120) -> int:
+    """SIGKILL the process holding a job's lock (a Ray worker in the middle of a job); its pid."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and process.poll() is None:
+        for lock in out.glob(".*.flowmdm-lock") if out.is_dir() else ():
+            try:
+                pid = int(lock.read_text().strip())
+            except (OSError, ValueError):
+                continue
+            os.kill(pid, signal.SIGKILL)
+            return pid
+        time.sleep(0.005)
+    raise AssertionError("no job was seen running (no lock file appeared)")
+
+
+def test_a_killed_worker_s_job_runs_elsewhere_outputs_appear_once_and_equal_the_sequential_batch(tmp_path, cluster):
+    timelines = write_timelines(tmp_path / "timelines")
+    sequential = run("flowmdm_blender.batch", timelines, "--out", tmp_path / "sequential", "--steps", 2,
+                     "--seed", 7, "--log-level", "warning")
+    assert sequential.returncode == 0, sequential.stderr
+
+    out, summary = tmp_path / "scenes", tmp_path / "summary.json"
+    argv = [sys.executable, "-m", "flowmdm_blender.farm", timelines, "--out", out, "--steps", 2, "--seed", 7,
+            "--address", cluster, "--workers", 2, "--summary", summary]
+    process = subprocess.Popen(list(map(str, argv)), cwd=ROOT, env=farm_env(), stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, text=True)
+    killed = kill_a_worker_mid_job(out, process)
+    stdout, stderr = process.communicate(timeout=300)
+    assert process.returncode == 0, stdout + stderr
+    assert "its worker died" in stderr and "retrying (1/2)" in stderr
+    assert "farm: 100%" in stderr and "6/6" in stderr  # one bar over all jobs
+
+    names = [f"shot_{i:02d}" for i in range(len(TIMELINES))]
+    assert sorted(p.name for p in out.iterdir()) == [f"{n}.blend" for n in names]  # once each: no temp, no lock
+    report = json.loads(summary.read_text())
+    assert report["format"] == "flowmdm-batch-summary/1" and report["exit_code"] == 0
+    assert [job["timeline"] for job in report["jobs"]] == [f"{n}.json" for n in names]
+    assert {job["status"] for job in report["jobs"]} == {"done"}
+    retried = [job for job in report["jobs"] if job["worker"]["attempt"] == 2]
+    assert len(retried) == 1 and retried[0]["worker"]["pid"] != killed
+    assert killed not in {job["worker"]["pid"] for job in report["jobs"]}
+    # each worker paid Blender's start and the model load once: every later job on it reused them
+    for job in report["jobs"]:
+        assert (job["worker"]["model_load_s"] > 0) == (job["worker"]["job_index"] == 0)
+
+    for name in names:
+        farmed, alone = take_features(out / f"{name}.blend"), take_features(tmp_path / "sequential" / f"{name}.blend")
+        assert farmed.shape == alone.shape and farmed.size > 0
+        np.testing.assert_array_equal(farmed, alone)
+
+    # re-submitting the folder does nothing, and says so
+    before = {p.name: p.stat().st_mtime_ns for p in out.iterdir()}
+    again = run("flowmdm_blender.farm", timelines, "--out", out, "--steps", 2, "--seed", 7, "--address", cluster,
+                "--summary", summary)
+    assert again.returncode == 0 and "nothing to do" in again.stdout, again.stderr
+    assert {p.name: p.stat().st_mtime_ns for p in out.iterdir()} == before
+    assert {job["status"] for job in json.loads(summary.read_text())["jobs"]} == {"skipped"}
+
+
+def test_without_address_a_local_cluster_runs_and_a_failed_job_gives_exit_1(tmp_path):
+    pytest.importorskip("ray", reason="Ray is optional: pip install -r requirements-farm.txt")
+    timelines = tmp_path / "timelines"
+    timelines.mkdir()
+    (timelines / "good.json").write_text(json.dumps({"text": ["walk forward"], "lengths": [40]}))
+    (timelines / "bad.json").write_text("{not json")
+    out, summary = tmp_path / "scenes", tmp_path / "summary.json"
+    ray_temp = tempfile.mkdtemp(prefix="ray", dir="/tmp")  # Ray's socket paths must be short
+    try:
+        result = run("flowmdm_blender.farm", timelines, "--out", out, "--steps", 2, "--workers", 1,
+                     "--summary", summary, "--log-level", "warning", TMPDIR=str(tmp_path), RAY_TMPDIR=ray_temp)
+    finally:
+        shutil.rmtree(ray_temp, ignore_errors=True)
+    assert result.returncode == 1, result.stdout + result.stderr
+    assert result.stdout == "" and "bad.json: failed: " in result.stderr
+    assert sorted(p.name for p in out.iterdir()) == ["good.blend"]
+    jobs = {job["timeline"]: job for job in json.loads(summary.read_text())["jobs"]}
+    assert (jobs["good.json"]["status"], jobs["bad.json"]["status"]) == ("done", "failed")
+    assert jobs["bad.json"]["error"] and jobs["bad.json"]["worker"]["attempt"] == 1  # a bad file is not retried
+    assert not list(tmp_path.glob("flowmdm-batch-*"))  # the worker's temporary Blender folder is gone
+
+
+def test_without_ray_the_farm_says_how_to_install_it(tmp_path, monkeypatch, capsys):
+    (tmp_path / "a.json").write_text(json.dumps({"text": ["walk forward"], "lengths": [40]}))
+    monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` raises ImportError
+    assert farm.main([str(tmp_path), "--out", str(tmp_path / "scenes")]) == 2
+    assert "pip install -r requirements-farm.txt" in capsys.readouterr().err
+    assert not (tmp_path / "scenes").exists()
+
+
+def test_the_farm_takes_every_batch_option_and_its_own():
+    from flowmdm_blender import batch
+
+    batch_options = {o for a in batch.build_parser()._actions for o in a.option_strings}
+    farm_options = {o for a in farm.build_parser()._actions for o in a.option_strings}
+    assert batch_options < farm_options
+    assert {"--address", "--gpus-per-job", "--cpus-per-job"} <= farm_options - batch_options
+
+
+def compile_flamenco_job(settings: dict) -> list:
+    """Run the job type's compileJob in node with a stand-in for Flamenco's `author` API; the tasks it adds."""
+    harness = FLAMENCO_JOB.read_text() + """
+const author = {
+    Task: (name, type) => ({ name, type, commands: [], addCommand(c) { this.commands.push(c); } }),
+    Command: (type, parameters) => ({ type, parameters }),
+};
+const job = { settings: JSON.parse(process.argv[1]), tasks: [], addTask(t) { this.tasks.push(t); } };
+try { compileJob(job); } catch (error) { console.log(JSON.stringify({ error: String(error) })); process.exit(0); }
+console.log(JSON.stringify(job.tasks.map(t => ({ name: t.name, type: t.type, commands: t.commands }))));
+"""
+    result = subprocess.run(["node", "-e", harness, json.dumps(settings)], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+    return json.loads(result.stdout)
+
+
+@pytest.mark.skipif(shutil.which("node") is None, reason="node is not installed (apt-get install -y nodejs)")
+def test_the_flamenco_job_type_runs_the_batch_once_per_timeline(tmp_path):
+    assert "const JOB_TYPE = {" in FLAMENCO_JOB.read_text()
+    subprocess.run(["node", "--check", str(FLAMENCO_JOB)], check=True, timeout=60)
+    (tmp_path / "timelines").mkdir()
+    (tmp_path / "timelines" / "shot_a.json").write_text(json.dumps({"text": ["walk forward"], "lengths": [40]}))
+    settings = {"repository": str(ROOT), "python": sys.executable, "timelines": str(tmp_path / "timelines"),
+                "timeline_files": "shot_a.json, shot_b.json", "scenes": str(tmp_path / "scenes") + "/",
+                "previews": "", "summaries": str(tmp_path / "summaries"), "steps": 2, "seed": 7,
+                "extra_args": "--device cpu  --log-level warning"}
+    tasks = compile_flamenco_job(settings)
+    assert [(t["name"], t["type"]) for t in tasks] == [("compose-shot_a", "misc"), ("compose-shot_b", "misc")]
+    [command] = tasks[0]["commands"]
+    assert command["type"] == "exec" and command["parameters"]["exe"] == sys.executable
+    args = command["parameters"]["args"]
+    assert args[0] == "-c" and args[2:] == [
+        str(tmp_path / "timelines" / "shot_a.json"), "--out", str(tmp_path / "scenes" / "shot_a.blend"),
+        "--summary", str(tmp_path / "summaries" / "shot_a.json"), "--steps", "2", "--seed", "7",
+        "--log-level", "info", "--device", "cpu", "--log-level", "warning"]
+    assert "error" in compile_flamenco_job({**settings, "timeline_files": " , "})
+    assert "not a .json file name" in compile_flamenco_job({**settings, "timeline_files": "../x.json"})["error"]
+
+    # the task's command line is a working batch command, run from another folder as a Worker would
+    ran = subprocess.run([command["parameters"]["exe"], *args], cwd=tmp_path, env=farm_env(),
+                         capture_output=True, text=True, timeout=300)
+    assert ran.returncode == 0, ran.stdout + ran.stderr
+    assert (tmp_path / "scenes" / "shot_a.blend").is_file()
+    assert json.loads((tmp_path / "summaries" / "shot_a.json").read_text())["jobs"][0]["status"] == "done"
