@@ -16,12 +16,17 @@ Ray is optional (requirements-farm.txt) and never imported by the extension.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import os
+import signal
+import socket
 import sys
+import threading
 import time
 from collections import deque
 from pathlib import Path
+from typing import Iterator
 
 from . import batch, batch_guard
 from .batch_guard import log
@@ -89,11 +94,27 @@ def main(argv: list[str] | None = None) -> int:
     for folder in batch_guard.remove_stale_user_folders():
         log().info(f"removed {folder}, left by a batch run that was killed")
     try:
-        with batch_guard.cancellable():
-            return _run_on_cluster(ray, args, jobs, skipped)
+        return _run_on_cluster(ray, args, jobs, skipped)
     except (batch_guard.Cancelled, KeyboardInterrupt) as cancel:
         print("cancelled", file=sys.stderr, flush=True)
         return cancel.exit_code if isinstance(cancel, batch_guard.Cancelled) else 130
+
+
+@contextlib.contextmanager
+def _deferred_signals() -> Iterator[list]:
+    """SIGINT / SIGTERM are noted, and the job loop raises Cancelled at its next turn (within a second):
+    an exception raised from a handler while Ray's C++ code runs is swallowed by Ray."""
+    pending: list[int] = []
+    if threading.current_thread() is not threading.main_thread():
+        yield pending
+        return
+    previous = {sig: signal.signal(sig, lambda signum, frame: pending.append(batch_guard.EXIT_CODES[signum]))
+                for sig in batch_guard.EXIT_CODES}
+    try:
+        yield pending
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
 
 
 def _connect(ray, args) -> None:
@@ -101,15 +122,31 @@ def _connect(ray, args) -> None:
                                                                             os.environ.get("PYTHONPATH")]))}}
     quiet = dict(logging_level=logging.WARNING, log_to_driver=args.log_level == "debug", runtime_env=environment)
     if args.address:
+        _check_reachable(args.address)
         ray.init(address=args.address, **quiet)
-    else:  # the embedded default: this machine only, nothing listening beyond loopback
-        ray.init(include_dashboard=False, _node_ip_address="127.0.0.1", **quiet)
+    else:  # the embedded default: this machine only, nothing listening beyond loopback; --workers fit
+        cpus = max(os.cpu_count() or 1, int((args.workers or 0) * args.cpus_per_job + 0.999))
+        ray.init(num_cpus=cpus, include_dashboard=False, _node_ip_address="127.0.0.1", **quiet)
+
+
+def _check_reachable(address: str) -> None:
+    """Ray retries an unreachable head for minutes; a host:port that refuses a connection is reported at once."""
+    host, _, port = address.rpartition(":")
+    if not host or not port.isdigit() or "://" in address:
+        return  # auto, ray://..., or a form Ray itself resolves
+    try:
+        socket.create_connection((host, int(port)), timeout=5).close()
+    except OSError as error:
+        raise ConnectionError(f"nothing answers at {address} ({error.strerror or error})") from None
 
 
 def _worker_count(ray, args, jobs: int) -> int:
-    if args.workers is not None:
-        return min(args.workers, jobs)
     resources = ray.cluster_resources()
+    if args.workers is not None:
+        if args.workers * args.cpus_per_job > resources.get("CPU", 0):
+            log().warning(f"--workers {args.workers} need {args.workers * args.cpus_per_job:g} CPUs, the cluster "
+                          f"has {resources.get('CPU', 0):g}: some workers wait until CPUs join")
+        return min(args.workers, jobs)
     fits = [int(resources.get("CPU", 1) // args.cpus_per_job)] if args.cpus_per_job else []
     if args.gpus_per_job:
         fits.append(int(resources.get("GPU", 0) // args.gpus_per_job))
@@ -117,9 +154,23 @@ def _worker_count(ray, args, jobs: int) -> int:
 
 
 def _run_on_cluster(ray, args, jobs: list, skipped: list) -> int:
+    try:
+        _connect(ray, args)
+    except Exception as error:  # unreachable address, or no local cluster possible here
+        where = f"join the Ray cluster at {args.address}" if args.address else "start a local Ray cluster"
+        fix = ("start one with `ray start --head` (or check the address)" if args.address
+               else "see Ray's log under /tmp/ray (or RAY_TMPDIR)")
+        reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        log().error(f"could not {where}: {reason}; {fix}")
+        return 2
+    with _deferred_signals() as pending:  # after ray.init, which installs handlers of its own
+        return _run_jobs(ray, args, jobs, skipped, pending)
+
+
+def _run_jobs(ray, args, jobs: list, skipped: list, pending: list) -> int:
+    """Keep every worker busy with the next job; a job whose worker died goes back in the queue."""
     from .farm_worker import ComposeWorker
 
-    _connect(ray, args)
     worker_class = ray.remote(ComposeWorker).options(num_cpus=args.cpus_per_job, num_gpus=args.gpus_per_job,
                                                      max_restarts=0)
     worker_level = "error" if args.log_level == "error" else "warning"  # the driver reports each job
@@ -132,11 +183,16 @@ def _run_on_cluster(ray, args, jobs: list, skipped: list) -> int:
     bar = _bar(len(jobs), len(skipped))
     try:
         while queue or running:
+            if pending:
+                raise batch_guard.Cancelled(pending[0])
             while queue and idle:
                 index, worker = queue.popleft(), idle.pop()
                 attempts[index] += 1
                 running[worker.run.remote(args, dict(vars(jobs[index])), attempts[index])] = (worker, index)
-            [future], _ = ray.wait(list(running), num_returns=1)
+            ready, _ = ray.wait(list(running), num_returns=1, timeout=1.0)  # a second: SIGINT / SIGTERM get in
+            if not ready:
+                continue
+            [future] = ready
             worker, index = running.pop(future)
             try:
                 records[index] = ray.get(future)
@@ -155,15 +211,16 @@ def _run_on_cluster(ray, args, jobs: list, skipped: list) -> int:
                 records[index] = {**base_record(jobs[index], args, "failed"),
                                   "error": f"its worker died {attempts[index]} times; last: {reason}"}
             _report(records[index], bar)
-    except BaseException:  # cancelled: the summary still says how far it got
+    except BaseException:  # cancelled: workers stop at once, the summary still says how far it got
         for _, index in running.values():
             records[index] = {**base_record(jobs[index], args, "cancelled"), "error": "cancelled"}
+        _stop(ray, workers, graceful=False)
         _finish(args, jobs, skipped, records, cancelled=True)
         raise
     finally:
         if bar is not None:
             bar.close()
-        _stop(ray, args, workers)
+    _stop(ray, workers, graceful=True)
     return _finish(args, jobs, skipped, records)
 
 
@@ -193,12 +250,14 @@ def _report(record: dict, bar) -> None:
         bar.update(1)
 
 
-def _stop(ray, args, workers: list) -> None:
-    """Let workers remove their temporary folders, then leave (a local cluster is shut down)."""
-    try:
-        ray.get([worker.close.remote() for worker in workers], timeout=30)
-    except Exception:  # a dead worker's folder is removed at the next start
-        pass
+def _stop(ray, workers: list, graceful: bool) -> None:
+    """Let idle workers remove their temporary folders (a killed worker's goes at the next start), stop them
+    all, and leave the cluster (a local one is shut down with its processes)."""
+    if graceful:
+        try:
+            ray.get([worker.close.remote() for worker in workers], timeout=30)
+        except Exception:  # a dead worker: see above
+            pass
     for worker in workers:
         try:
             ray.kill(worker)
@@ -208,9 +267,13 @@ def _stop(ray, args, workers: list) -> None:
 
 
 def _finish(args, jobs: list, skipped: list, records: dict, cancelled: bool = False) -> int:
-    """Remove what dead workers left (temporaries), write the summary in the folder's order; the exit code."""
+    """Remove what dead workers left (temporaries, locks), write the summary in the folder's order; the exit code."""
     for folder in {path.parent for job in jobs for path in job.outputs()}:
         model_core.remove_stale_temporaries(folder)
+    for lock in (batch_guard.lock_path(path) for job in jobs for path in job.outputs()):
+        holder = batch_guard._holder(lock)
+        if holder is not None and not model_core.pid_alive(holder):  # as the batch would take it over
+            lock.unlink(missing_ok=True)
     ordered = [records.get(i) or {**base_record(job, args, "cancelled"), "error": "not started"}
                for i, job in enumerate(jobs)]
     code = None if cancelled else 1 if any(r["status"] not in ("done", "skipped") for r in ordered) else 0

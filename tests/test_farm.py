@@ -230,3 +230,38 @@ def test_the_flamenco_job_type_runs_the_batch_once_per_timeline(tmp_path):
     assert ran.returncode == 0, ran.stdout + ran.stderr
     assert (tmp_path / "scenes" / "shot_a.blend").is_file()
     assert json.loads((tmp_path / "summaries" / "shot_a.json").read_text())["jobs"][0]["status"] == "done"
+
+
+def test_sigterm_stops_the_workers_at_once_and_leaves_no_lock_or_temporary(tmp_path):
+    pytest.importorskip("ray", reason="Ray is optional: pip install -r requirements-farm.txt")
+    timelines = write_timelines(tmp_path / "timelines")
+    out, summary = tmp_path / "scenes", tmp_path / "summary.json"
+    ray_temp = tempfile.mkdtemp(prefix="ray", dir="/tmp")
+    try:
+        process = subprocess.Popen([sys.executable, "-m", "flowmdm_blender.farm", str(timelines), "--out", str(out),
+                                    "--steps", "1000", "--workers", "2", "--summary", str(summary)], cwd=ROOT,
+                                   env=farm_env(RAY_TMPDIR=ray_temp), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                   text=True)
+        deadline = time.monotonic() + 120
+        while not list(out.glob(".*.flowmdm-lock")) if out.is_dir() else True:  # a job is running
+            assert process.poll() is None and time.monotonic() < deadline, process.communicate()
+            time.sleep(0.05)
+        process.send_signal(signal.SIGTERM)
+        stdout, stderr = process.communicate(timeout=60)
+    finally:
+        shutil.rmtree(ray_temp, ignore_errors=True)
+    assert process.returncode == 143 and stderr.rstrip().endswith("cancelled"), stdout + stderr
+    assert list(out.iterdir()) == []  # the killed jobs' locks and temporaries are gone
+    report = json.loads(summary.read_text())
+    assert report["exit_code"] is None and {job["status"] for job in report["jobs"]} == {"cancelled"}
+
+
+def test_an_unreachable_address_is_one_line_at_once(tmp_path, capsys):
+    pytest.importorskip("ray", reason="Ray is optional: pip install -r requirements-farm.txt")
+    (tmp_path / "a.json").write_text(json.dumps({"text": ["walk forward"], "lengths": [40]}))
+    with socket.socket() as probe:  # a port nothing listens on
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    assert farm.main([str(tmp_path), "--out", str(tmp_path / "scenes"), "--address", f"127.0.0.1:{port}"]) == 2
+    err = capsys.readouterr().err
+    assert f"could not join the Ray cluster at 127.0.0.1:{port}" in err and "ray start --head" in err
