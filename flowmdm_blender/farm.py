@@ -268,10 +268,14 @@ def _stop(ray, workers: list, graceful: bool) -> None:
 
 def _finish(args, jobs: list, skipped: list, records: dict, cancelled: bool = False) -> int:
     """Remove what dead workers left (temporaries, locks), write the summary in the folder's order; the exit code."""
+    locks = [batch_guard.lock_path(path) for job in jobs for path in job.outputs()]
+    holders = {lock: batch_guard._holder(lock) for lock in locks}
+    deadline = time.monotonic() + (5 if cancelled else 0)  # workers just killed take a moment to go
+    while time.monotonic() < deadline and any(pid and model_core.pid_alive(pid) for pid in holders.values()):
+        time.sleep(0.1)
     for folder in {path.parent for job in jobs for path in job.outputs()}:
         model_core.remove_stale_temporaries(folder)
-    for lock in (batch_guard.lock_path(path) for job in jobs for path in job.outputs()):
-        holder = batch_guard._holder(lock)
+    for lock, holder in holders.items():
         if holder is not None and not model_core.pid_alive(holder):  # as the batch would take it over
             lock.unlink(missing_ok=True)
     ordered = [records.get(i) or {**base_record(job, args, "cancelled"), "error": "not started"}
