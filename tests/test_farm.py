@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from flowmdm_blender import farm
+from model_core.safe_output import TEMP_TAG
 
 pytestmark = pytest.mark.farm
 
@@ -115,6 +116,9 @@ def test_a_killed_worker_s_job_runs_elsewhere_outputs_appear_once_and_equal_the_
     process = subprocess.Popen(list(map(str, argv)), cwd=ROOT, env=farm_env(), stdout=subprocess.PIPE,
                                stderr=subprocess.PIPE, text=True)
     killed = kill_a_worker_mid_job(out, process)
+    # what a worker killed while saving leaves: its half-written temporary beside the output
+    half_written = out / f".shot_00{TEMP_TAG}{killed}.blend"
+    half_written.write_bytes(b"BLENDER half")
     stdout, stderr = process.communicate(timeout=300)
     assert process.returncode == 0, stdout + stderr
     assert "its worker died" in stderr and "retrying (1/2)" in stderr
