@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from flowmdm_blender import farm
-from model_core.safe_output import TEMP_TAG
+from model_core.cli.safe_output import TEMP_TAG
 
 pytestmark = pytest.mark.farm
 
