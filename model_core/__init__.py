@@ -3,7 +3,7 @@
 The public API is re-exported here lazily, so `import model_core` (which the Blender extension does
 when it registers) works before torch is installed:
 
-    model = model_core.load_model("model001300000.pt")        # official (+ args.json) or own format
+    model = model_core.load_model("model001300000.pt")        # LoadedModel: network, text encoder, codec
     motion = model_core.compose(model, [("walk forward", 90), ("sit down", 60)], steps=50)
     edited = model_core.regenerate(model, motion, [("walk forward", 90), ("jump", 45)])  # strip 1 redone
 """

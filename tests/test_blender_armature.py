@@ -12,8 +12,7 @@ import pytest
 import torch
 
 from flowmdm_blender import armature
-from model_core.motion import rotations
-from model_core.motion import skeleton as sk
+from model_core.motion import rotations, skeleton as sk
 
 pytestmark = pytest.mark.blender
 

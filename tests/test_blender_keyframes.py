@@ -5,9 +5,7 @@ import pytest
 import torch
 
 from flowmdm_blender import action_compat, apply, takes
-from model_core.motion import metrics
-from model_core.motion import rotations
-from model_core.motion import skeleton as sk
+from model_core.motion import metrics, rotations, skeleton as sk
 from model_core.loaded_model import LoadedModel
 from motion_factory import fk, synthetic_motion
 

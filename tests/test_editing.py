@@ -8,8 +8,7 @@ import torch
 
 from model_factory import tiny_model
 from model_core import editing
-from model_core.diffusion import schedules as diffusion
-from model_core.diffusion import sampler
+from model_core.diffusion import schedules as diffusion, sampler
 from model_core.motion.codecs import BabelCodec, HumanMLCodec
 from model_core.composition import Cancelled, Motion, compose
 from model_core.editing import EditError, continue_from, plan_edit, regenerate
