@@ -36,10 +36,11 @@ LIMBS = (("left_shoulder", "left_elbow"), ("left_elbow", "left_wrist"), ("right_
          ("right_hip", "right_knee"), ("right_knee", "right_ankle"))
 
 
-def fresh_scene(motion):
+def fresh_scene(motion, rigify: bool = True):
     import addon_utils
     bpy.ops.wm.read_factory_settings(use_empty=True)
-    addon_utils.enable("rigify", default_set=True)
+    if rigify:
+        addon_utils.enable("rigify", default_set=True)
     scene = bpy.context.scene
     scene.render.fps = 30
     apply.apply_motion(scene, motion, seed=0, frame_start=1, show_trajectories=False)
