@@ -7,11 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from model_factory import tiny_model, write_own_checkpoint
+from model_factory import equipped_model, write_own_checkpoint
 from model_core.cli import compose as cli
-from model_core.motion.codecs import BabelCodec
-from model_core.text import LearnedTextConfig, LearnedTextEncoder
-from model_core.loaded_model import LoadedModel
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -19,9 +16,7 @@ ROOT = Path(__file__).resolve().parents[1]
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory):
     path = tmp_path_factory.mktemp("ckpt") / "tiny.pt"
-    model = tiny_model(seed=0)
-    model = LoadedModel(model, LearnedTextEncoder(LearnedTextConfig(dim=32, layers=1, heads=2, ff_size=64)), BabelCodec.bundled())
-    write_own_checkpoint(path, model)
+    write_own_checkpoint(path, equipped_model(seed=0))
     return path
 
 

@@ -4,11 +4,8 @@ import json
 import numpy as np
 import pytest
 
-from model_factory import tiny_model, write_own_checkpoint
+from model_factory import equipped_model, write_own_checkpoint
 from model_core.cli import compose as cli
-from model_core.motion.codecs import BabelCodec
-from model_core.text import LearnedTextConfig, LearnedTextEncoder
-from model_core.loaded_model import LoadedModel
 
 TEXTS = ["walk forward", "turn left", "jump in place"]
 
@@ -16,9 +13,7 @@ TEXTS = ["walk forward", "turn left", "jump in place"]
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory):
     path = tmp_path_factory.mktemp("ckpt") / "tiny.pt"
-    model = tiny_model(seed=0)
-    model = LoadedModel(model, LearnedTextEncoder(LearnedTextConfig(dim=32, layers=1, heads=2, ff_size=64)), BabelCodec.bundled())
-    write_own_checkpoint(path, model)
+    write_own_checkpoint(path, equipped_model(seed=0))
     return path
 
 
@@ -105,9 +100,7 @@ def test_regenerate_without_from_is_refused(tmp_path, checkpoint, capsys):
 
 def test_old_from_another_model_is_refused(tmp_path, checkpoint, old, capsys):
     other = tmp_path / "other.pt"
-    model = tiny_model(seed=7)
-    model = LoadedModel(model, LearnedTextEncoder(LearnedTextConfig(dim=32, layers=1, heads=2, ff_size=64)), BabelCodec.bundled())
-    write_own_checkpoint(other, model)
+    write_own_checkpoint(other, equipped_model(seed=7))
     code, out = _compose(tmp_path, other, "--from", old, "--regenerate", "1")
     assert code == 2 and "another model" in capsys.readouterr().err and not out.exists()
 

@@ -6,32 +6,23 @@ import numpy as np
 import pytest
 import torch
 
-from model_factory import tiny_model
+from model_factory import equipped_model
 from model_core import composition as compose_module
-from model_core.motion.codecs import BabelCodec, HumanMLCodec, to_z_up
+from model_core.motion.codecs import to_z_up
 from model_core.composition import Cancelled, Motion, compose, resolve_device
 from model_core.motion.skeleton import default_skeleton, forward_kinematics
-from model_core.text import LearnedTextConfig, LearnedTextEncoder
-from model_core.loaded_model import LoadedModel
 
 SEGMENTS = [("walk forward", 36), ("jump in place", 30), ("wave the right hand", 40)]
 
 
-def _equipped(model, codec):
-    """A tiny random model with what load_model attaches: a text encoder and the dataset's codec."""
-    torch.manual_seed(0)
-    model = LoadedModel(model, LearnedTextEncoder(LearnedTextConfig(dim=32, layers=1, heads=2, ff_size=64)).eval(), codec)
-    return model
-
-
 @pytest.fixture(scope="module")
 def babel_model():
-    return _equipped(tiny_model(seed=0), BabelCodec.bundled())
+    return equipped_model(seed=0)
 
 
 @pytest.fixture(scope="module")
 def humanml_model():
-    return _equipped(tiny_model(seed=1, dataset="humanml"), HumanMLCodec.bundled())
+    return equipped_model(seed=1, dataset="humanml")
 
 
 def test_babel_motion_has_consistent_shapes_boundaries_and_fk(babel_model):

@@ -6,30 +6,22 @@ import numpy as np
 import pytest
 import torch
 
-from model_factory import tiny_model
+from model_factory import equipped_model
 from model_core import editing
 from model_core.diffusion import schedules as diffusion, sampler
-from model_core.motion.codecs import BabelCodec, HumanMLCodec
+from model_core.motion.codecs import HumanMLCodec
 from model_core.composition import Cancelled, Motion, compose
 from model_core.editing import EditError, continue_from, plan_edit, regenerate
 from model_core.diffusion.inpainting import KnownFeatures, inpainted
 from model_core.motion.path_features import PathConstraint, humanml_path
 from model_core.motion.paths import positions_along, validate_path
-from model_core.text import LearnedTextConfig, LearnedTextEncoder
-from model_core.loaded_model import LoadedModel
 
 SEGMENTS = [("walk forward", 40), ("jump in place", 36), ("wave the right hand", 40), ("squat", 36)]
 
 
-def _equipped(model, codec):
-    torch.manual_seed(0)
-    model = LoadedModel(model, LearnedTextEncoder(LearnedTextConfig(dim=32, layers=1, heads=2, ff_size=64)).eval(), codec)
-    return model
-
-
 @pytest.fixture(scope="module")
 def babel_model():
-    return _equipped(tiny_model(seed=0), BabelCodec.bundled())
+    return equipped_model(seed=0)
 
 
 @pytest.fixture(scope="module")
@@ -154,10 +146,10 @@ def test_nothing_changed_means_nothing_denoised(babel_model, previous, monkeypat
 
 
 def test_regenerate_refuses_a_result_of_another_model(babel_model, previous):
-    other = _equipped(tiny_model(seed=5), BabelCodec.bundled())
+    other = equipped_model(seed=5)
     with pytest.raises(EditError, match="another model"):
         regenerate(other, previous, SEGMENTS, strips=[1], steps=2)
-    humanml = _equipped(tiny_model(seed=1, dataset="humanml"), HumanMLCodec.bundled())
+    humanml = equipped_model(seed=1, dataset="humanml")
     with pytest.raises(EditError, match="263-D"), warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the 36-frame strips are short for HumanML3D's trained range
         regenerate(humanml, previous, SEGMENTS, strips=[1], steps=2)
