@@ -8,6 +8,21 @@ def _armature(context):
     return find_armature(context.scene)
 
 
+def _named_take(operator, context):
+    """(armature, the take named by `operator.action_name`), or None after reporting why not."""
+    ob, action = _armature(context), bpy.data.actions.get(operator.action_name)
+    if ob is None or action is None:
+        operator.report({'ERROR'}, f"No FlowMDM armature or no take named '{operator.action_name}'")
+        return None
+    return ob, action
+
+
+def _refresh_trajectories(ob, scene) -> None:
+    from ..flowmdm_blender import trajectories
+    if trajectories.find_collection(scene) is not None:
+        trajectories.refresh_trajectories(ob, scene)
+
+
 class FLOWMDM_OT_take_set(bpy.types.Operator):
     """Make this take the armature's active action (earlier takes are always kept)"""
     bl_idname = "flowmdm.take_set"
@@ -17,18 +32,17 @@ class FLOWMDM_OT_take_set(bpy.types.Operator):
     action_name: StringProperty(name="Take")
 
     def execute(self, context):
-        from ..flowmdm_blender import takes, trajectories
-        ob, action = _armature(context), bpy.data.actions.get(self.action_name)
-        if ob is None or action is None:
-            self.report({'ERROR'}, f"No FlowMDM armature or no take named '{self.action_name}'")
+        from ..flowmdm_blender import takes
+        found = _named_take(self, context)
+        if found is None:
             return {'CANCELLED'}
+        ob, action = found
         try:
             takes.set_active_take(ob, action)
         except ValueError as error:
             self.report({'ERROR'}, str(error))
             return {'CANCELLED'}
-        if trajectories.find_collection(context.scene) is not None:
-            trajectories.refresh_trajectories(ob, context.scene)
+        _refresh_trajectories(ob, context.scene)
         return {'FINISHED'}
 
 
@@ -41,18 +55,17 @@ class FLOWMDM_OT_take_delete(bpy.types.Operator):
     action_name: StringProperty(name="Take")
 
     def execute(self, context):
-        from ..flowmdm_blender import takes, trajectories
-        ob, action = _armature(context), bpy.data.actions.get(self.action_name)
-        if ob is None or action is None:
-            self.report({'ERROR'}, f"No FlowMDM armature or no take named '{self.action_name}'")
+        from ..flowmdm_blender import takes
+        found = _named_take(self, context)
+        if found is None:
             return {'CANCELLED'}
+        ob, action = found
         try:
             active = takes.delete_take(ob, action)
         except ValueError as error:
             self.report({'ERROR'}, str(error))
             return {'CANCELLED'}
-        if trajectories.find_collection(context.scene) is not None:
-            trajectories.refresh_trajectories(ob, context.scene)
+        _refresh_trajectories(ob, context.scene)
         self.report({'INFO'}, f"Deleted '{self.action_name}'" + (f"; '{active.name}' is active" if active else ""))
         return {'FINISHED'}
 
