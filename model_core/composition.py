@@ -28,17 +28,6 @@ from .network.precision import Precision, resolve_precision
 
 __all__ = ["Cancelled", "Motion", "SamplingOptions", "compose", "resolve_device", "validate_segments"]
 
-# Paths constrain the root while t ≥ PATH_RELEASE · T and leave the last, fine steps free, so the
-# gait settles on the feet instead of being dictated frame by frame (README, "Editing": measured).
-PATH_RELEASE = 0.0
-
-
-def path_release(config) -> int:
-    return int(round(PATH_RELEASE * config.diffusion_steps))
-
-Path2D = list  # [[x, y], ...] metres, or None for a segment without a path
-
-
 @dataclass
 class Motion:
     """A generated composition. Arrays are numpy float32; joints are Z-up metres, SMPL order."""
@@ -145,7 +134,7 @@ def resolve_device(device: str | torch.device) -> torch.device:
     return resolved
 
 
-def _encode_texts(model, texts: list[str], device: torch.device) -> torch.Tensor:
+def encode_texts(model, texts: list[str], device: torch.device) -> torch.Tensor:
     """[1, S, clip_dim]; the encoders' `encode` runs without gradients and encodes each distinct text once."""
     if model.text_encoder is None:
         raise ValueError("the model has no text encoder; load it with load_model(path)")
@@ -257,8 +246,8 @@ def compose(model, segments, steps: int = 50, guidance: float | None = None,
     texts, lengths = validate_segments(segments, config)
     options = SamplingOptions.checked(config, steps, guidance, bpe_fraction, seed, device, precision, sampler)
     paths = check_paths(paths, len(lengths))
-    text_features = _encode_texts(model, texts, options.device)
-    path = path_known(model.codec, lengths, paths, path_heading, release_below=path_release(config))
+    text_features = encode_texts(model, texts, options.device)
+    path = path_known(model.codec, lengths, paths, path_heading)
     generator = torch.Generator().manual_seed(options.seed)
     features = denoise_frames(model, options, text_features, lengths, generator, path=path,
                               callback=progress, cancel=cancel)

@@ -23,8 +23,8 @@ from typing import Callable
 import numpy as np
 import torch
 
-from .composition import (Motion, SamplingOptions, _encode_texts, denoise_frames, motion_from_features,
-                          path_release, validate_segments)
+from .composition import (Motion, SamplingOptions, denoise_frames, encode_texts, motion_from_features,
+                          validate_segments)
 from .diffusion.inpainting import KnownFeatures
 from .diffusion.sampler import CancelToken
 from .identity import model_fingerprint
@@ -286,7 +286,7 @@ def _sample_edit(model, options: SamplingOptions, previous: Motion, texts, lengt
     windows = edit_windows(weight, context)
     features = known.clone()
     if windows:
-        text_features = _encode_texts(model, list(texts), options.device)[0]     # [S, clip]
+        text_features = encode_texts(model, list(texts), options.device)[0]     # [S, clip]
         starts = np.concatenate([[0], np.cumsum(lengths)]).astype(int)
         total_steps = options.steps * len(windows)
         for number, (a, b) in enumerate(windows):
@@ -313,5 +313,4 @@ def _window_path(model, indices, counts, paths, sources, path_heading, features,
     heading_before = None
     if model.codec.kind == "humanml" and a > 0:
         heading_before = model.codec.denormalize(features[:a])[:, 0].double().sum()[None]
-    return path_known(model.codec, counts, local, path_heading, heading_before,
-                      release_below=path_release(model.config))
+    return path_known(model.codec, counts, local, path_heading, heading_before)

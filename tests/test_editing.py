@@ -247,13 +247,6 @@ def test_compose_refuses_a_path_list_of_the_wrong_length(babel_model):
         compose(babel_model, SEGMENTS, steps=1, paths=[None])
 
 
-def test_a_released_constraint_leaves_the_last_steps_free():
-    known = KnownFeatures(torch.ones(1, 4, 2), torch.ones(1, 4, 2, dtype=torch.bool), release_below=100)
-    wrapped = inpainted(lambda x, t: torch.zeros_like(x), known)
-    assert bool((wrapped(torch.zeros(1, 4, 2), 500) == 1).all())
-    assert bool((wrapped(torch.zeros(1, 4, 2), 99) == 0).all())
-
-
 def test_renoise_shows_the_network_the_known_frames_at_the_step_noise_level():
     seen = []
     values = torch.full((1, 3, 1), 2.0)

@@ -32,9 +32,7 @@ class KnownFeatures:
     (bool, or a blend in [0, 1]), optionally with a prediction-dependent `project`.
 
     `renoise` also shows the network the known frames noised to the step's level, q_sample(values, t),
-    in place of the chain's own x_t (RePaint's input). `release_below` leaves the steps with original
-    timestep t < release_below unconstrained, so the last, fine steps can settle details (a gait on a
-    path) the constraint would otherwise dictate frame by frame. `ramp_below` holds every frame
+    in place of the chain's own x_t (RePaint's input). `ramp_below` holds every frame
     with a weight > 0 exactly in the noisy steps (t ≥ ramp_below), so the new motion is shaped to
     meet the kept one, and blends the soft ramp only in the later steps.
     """
@@ -43,7 +41,6 @@ class KnownFeatures:
     weight: torch.Tensor
     project: Projection | None = None
     renoise: bool = False
-    release_below: int = 0
     ramp_below: int | None = None  # with a soft weight: ramp only at t < ramp_below, hold exactly above
 
     def to(self, device) -> "KnownFeatures":
@@ -61,8 +58,6 @@ def inpainted(denoise: Denoiser, known: KnownFeatures, alphas_cumprod: torch.Ten
         raise ValueError("renoise needs the training chain's alphas_cumprod")
 
     def denoise_inpainted(x_t: torch.Tensor, t: int) -> torch.Tensor:
-        if t < known.release_below:
-            return denoise(x_t, t)
         weight = known.weight
         if known.ramp_below is not None and t >= known.ramp_below:
             weight = (weight > 0).to(weight.dtype)

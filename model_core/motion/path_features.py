@@ -146,7 +146,7 @@ def humanml_path(codec, constraint: PathConstraint, known: torch.Tensor, weight:
 
 
 def path_known(codec, lengths: list[int], paths: list, heading: bool = False,
-               heading_before: torch.Tensor | None = None, release_below: int = 0) -> KnownFeatures | None:
+               heading_before: torch.Tensor | None = None) -> KnownFeatures | None:
     """The known root channels and per-step projection for the segments' paths (None entries have
     none); None when no segment has a path. `heading_before` [1]: HumanML3D heading integrated over
     the frames before these segments."""
@@ -169,7 +169,7 @@ def path_known(codec, lengths: list[int], paths: list, heading: bool = False,
             babel_path(codec, constraint, known, weight)
     if heading and codec.kind != "humanml":
         projections.append(babel_heading_projection(codec, constraints))
-    return KnownFeatures(known, weight, _chain(projections), release_below=release_below)
+    return KnownFeatures(known, weight, _chain(projections))
 
 
 def _chain(projections):
