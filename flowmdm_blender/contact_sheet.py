@@ -11,14 +11,13 @@ from __future__ import annotations
 import math
 import shutil
 import tempfile
-from contextlib import contextmanager
 from pathlib import Path
 
 import bpy
 import numpy as np
 
 from .armature import HEAD_TOP, find_armature
-from .render import _set_file_format, aim_camera, engine_id
+from .render import _set_file_format, aim_camera, engine_id, kept_settings
 from .trajectories import ATTRIBUTE, armature_joints
 
 LABEL_CHARS = 44
@@ -50,27 +49,14 @@ def _stamp_fields(render) -> list[str]:
     return [p.identifier for p in render.bl_rna.properties if p.identifier.startswith("use_stamp")]
 
 
-@contextmanager
 def _kept(scene: bpy.types.Scene):
-    """Every setting the sheet changes, restored in order afterwards (media type before file format)."""
-    render, settings = scene.render, scene.render.image_settings
-    fields = [(render, name) for name in ("engine", "resolution_x", "resolution_y", "resolution_percentage",
-                                          "filepath", "use_file_extension", "stamp_note_text", "stamp_font_size",
-                                          "stamp_foreground", "stamp_background", "film_transparent")]
-    fields += [(render, name) for name in _stamp_fields(render)]
-    fields += [(settings, name) for name in ("media_type", "file_format", "color_mode") if hasattr(settings, name)]
-    fields += [(scene.display.shading, "light"), (scene.display.shading, "color_type"),
-               (scene.view_settings, "view_transform"), (scene, "camera"), (scene, "world")]
-    fields += [(ob, "hide_render") for ob in _trajectory_tubes(scene)]
-    saved = [(owner, name, getattr(owner, name)) for owner, name in fields]
-    saved = [(o, n, tuple(v) if hasattr(v, "__len__") and not isinstance(v, str) else v) for o, n, v in saved]
-    frame = scene.frame_current
-    try:
-        yield
-    finally:
-        for owner, name, value in saved:
-            setattr(owner, name, value)
-        scene.frame_set(frame)
+    """render.kept_settings plus what only the sheet changes (its stamp, transparency, the tubes'
+    visibility and the scene camera)."""
+    render = scene.render
+    extra = [(render, name) for name in ("stamp_note_text", "stamp_font_size", "stamp_foreground",
+                                         "stamp_background", "film_transparent", *_stamp_fields(render))]
+    extra += [(scene, "camera")] + [(ob, "hide_render") for ob in _trajectory_tubes(scene)]
+    return kept_settings(scene, extra)
 
 
 def _trajectory_tubes(scene: bpy.types.Scene) -> list[bpy.types.Object]:
@@ -160,9 +146,8 @@ def render_contact_sheet(scene: bpy.types.Scene, filepath, strips=None, per_stri
                 light.rotation_euler = (math.radians(40), math.radians(10), math.radians(30))
                 scene.collection.objects.link(light)
                 made.append(light)
-            if scene.world is None:
+            if scene.world is None:  # removed again by kept_settings
                 scene.world = bpy.data.worlds.new("FlowMDM sheet world")
-                made.append(scene.world)
             _prepare_tiles(scene, engine, (width, height))
             for index, (number, text, frame) in enumerate(tiles):
                 joints = armature_joints(armature, frame, frame)  # [1, J, 3] world positions
@@ -181,10 +166,7 @@ def render_contact_sheet(scene: bpy.types.Scene, filepath, strips=None, per_stri
         _save_png(sheet, path)
     finally:
         for ob in made:
-            data = getattr(ob, "data", None)
-            if isinstance(ob, bpy.types.World):
-                bpy.data.worlds.remove(ob)
-                continue
+            data = ob.data
             bpy.data.objects.remove(ob)
             if data is not None and data.users == 0:
                 (bpy.data.cameras if isinstance(data, bpy.types.Camera) else bpy.data.lights).remove(data)

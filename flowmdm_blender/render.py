@@ -3,7 +3,9 @@
 Workbench is the default: it is the fast one and, with colour type "Attribute" ('VERTEX'), it shows
 the trajectories' jerk colours exactly as the Solid viewport does. EEVEE and Cycles read the same
 colours through the trajectory material. A camera framing the motion and a light are added only
-when the scene has none.
+when the scene has none (tagged, and kept for the next render); every render setting a preview
+changes (engine, resolution, output format and path, shading, samples, frame range) is given back
+afterwards (`kept_settings`).
 """
 from __future__ import annotations
 
@@ -143,6 +145,40 @@ def prepare(scene: bpy.types.Scene, engine: str, resolution) -> None:
     ensure_light(scene)
 
 
+def _setting_fields(scene: bpy.types.Scene) -> list[tuple[object, str]]:
+    render, image = scene.render, scene.render.image_settings
+    fields = [(render, name) for name in ("engine", "resolution_x", "resolution_y", "resolution_percentage",
+                                          "filepath", "use_file_extension", "use_stamp_filename")]
+    fields += [(image, name) for name in ("media_type", "file_format", "color_mode") if hasattr(image, name)]
+    fields += [(render.ffmpeg, name) for name in ("format", "codec", "constant_rate_factor")]
+    fields += [(scene.display.shading, "light"), (scene.display.shading, "color_type"),
+               (scene.view_settings, "view_transform"), (scene.cycles, "samples"), (scene.cycles, "device"),
+               (scene.eevee, "taa_render_samples"), (scene, "frame_start"), (scene, "frame_end"),
+               (scene, "world")]
+    return fields
+
+
+@contextmanager
+def kept_settings(scene: bpy.types.Scene, extra: list[tuple[object, str]] = ()):
+    """Every render setting a preview may change (and `extra` (owner, name) pairs), given back in
+    order afterwards (media type before file format), with the current frame; a world made for the
+    render is removed again."""
+    saved = []
+    for owner, name in [*_setting_fields(scene), *extra]:
+        value = getattr(owner, name)
+        saved.append((owner, name, tuple(value) if hasattr(value, "__len__") and not isinstance(value, str) else value))
+    frame, world = scene.frame_current, scene.world
+    try:
+        yield
+    finally:
+        made_world = scene.world if scene.world is not world else None
+        for owner, name, value in saved:
+            setattr(owner, name, value)
+        scene.frame_set(frame)
+        if made_world is not None and made_world.users == 0:
+            bpy.data.worlds.remove(made_world)
+
+
 def _set_file_format(scene: bpy.types.Scene, file_format: str) -> None:
     settings = scene.render.image_settings
     if hasattr(settings, "media_type"):  # 5.0: images and videos are separate media types
@@ -150,29 +186,21 @@ def _set_file_format(scene: bpy.types.Scene, file_format: str) -> None:
     settings.file_format = file_format
 
 
-@contextmanager
-def _without_file_path_stamp(scene: bpy.types.Scene):
-    """Blender writes the .blend's absolute path into each image's metadata ("File"); a preview that
-    travels (a README picture, a review) should not carry the machine's folders. Restored afterwards."""
-    kept = scene.render.use_stamp_filename
-    scene.render.use_stamp_filename = False
-    try:
-        yield
-    finally:
-        scene.render.use_stamp_filename = kept
-
-
 def render_preview(scene: bpy.types.Scene, filepath, engine: str = "WORKBENCH", resolution=(640, 360),
                    frame: int | None = None) -> Path:
-    """Render one frame (default: the middle of the scene range) to a PNG at ``filepath``."""
+    """Render one frame (default: the middle of the scene range) to a PNG at ``filepath``.
+
+    The PNG's metadata leaves out the .blend's absolute path (a preview travels: a README, a review).
+    """
     path = Path(filepath).resolve()
     path.parent.mkdir(parents=True, exist_ok=True)
-    prepare(scene, engine, resolution)
-    scene.frame_set(frame if frame is not None else (scene.frame_start + scene.frame_end) // 2)
-    _set_file_format(scene, "PNG")
-    scene.render.filepath = str(path)
-    scene.render.use_file_extension = False
-    with _without_file_path_stamp(scene):
+    with kept_settings(scene):
+        prepare(scene, engine, resolution)
+        scene.frame_set(frame if frame is not None else (scene.frame_start + scene.frame_end) // 2)
+        _set_file_format(scene, "PNG")
+        scene.render.filepath = str(path)
+        scene.render.use_file_extension = False
+        scene.render.use_stamp_filename = False
         bpy.ops.render.render(write_still=True, scene=scene.name)
     return path
 
@@ -188,26 +216,27 @@ def render_animation(scene: bpy.types.Scene, filepath_mp4, engine: str = "WORKBE
     beside it (with a warning saying so). Returns what was written."""
     path = Path(filepath_mp4).resolve()
     path.parent.mkdir(parents=True, exist_ok=True)
-    prepare(scene, engine, resolution)
-    if frame_range is not None:
-        scene.frame_start, scene.frame_end = frame_range
-    if ffmpeg_available():
-        _set_file_format(scene, "FFMPEG")
-        scene.render.ffmpeg.format = "MPEG4"
-        scene.render.ffmpeg.codec = "H264"
-        scene.render.ffmpeg.constant_rate_factor = "MEDIUM"
-        scene.render.filepath = str(path)
-        scene.render.use_file_extension = False
-        output = path
-    else:
-        output = path.with_suffix("")
-        output = output.parent / f"{output.name}_frames"
-        output.mkdir(exist_ok=True)
-        warnings.warn(f"This Blender has no FFmpeg: writing PNG frames to {output} instead of {path.name}",
-                      RuntimeWarning, stacklevel=2)
-        _set_file_format(scene, "PNG")
-        scene.render.filepath = str(output) + os.sep + "####"
-        scene.render.use_file_extension = True
-    with _without_file_path_stamp(scene):
+    with kept_settings(scene):
+        prepare(scene, engine, resolution)
+        if frame_range is not None:
+            scene.frame_start, scene.frame_end = frame_range
+        if ffmpeg_available():
+            _set_file_format(scene, "FFMPEG")
+            scene.render.ffmpeg.format = "MPEG4"
+            scene.render.ffmpeg.codec = "H264"
+            scene.render.ffmpeg.constant_rate_factor = "MEDIUM"
+            scene.render.filepath = str(path)
+            scene.render.use_file_extension = False
+            output = path
+        else:
+            output = path.with_suffix("")
+            output = output.parent / f"{output.name}_frames"
+            output.mkdir(exist_ok=True)
+            warnings.warn(f"This Blender has no FFmpeg: writing PNG frames to {output} instead of {path.name}",
+                          RuntimeWarning, stacklevel=2)
+            _set_file_format(scene, "PNG")
+            scene.render.filepath = str(output) + os.sep + "####"
+            scene.render.use_file_extension = True
+        scene.render.use_stamp_filename = False
         bpy.ops.render.render(animation=True, scene=scene.name)
     return output

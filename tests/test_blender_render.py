@@ -186,3 +186,31 @@ def test_a_users_object_named_like_ours_is_never_taken_for_our_camera(scene):
     scene.camera = ours
     render.prepare(scene, "WORKBENCH", (64, 36))  # ours again: re-aimed, not duplicated
     assert scene.camera == ours and sum(ob.get(render.ROLE) == render.CAMERA_ROLE for ob in scene.objects) == 1
+
+
+def _render_settings(scene) -> dict:
+    r, shading = scene.render, scene.display.shading
+    return dict(engine=r.engine, resolution=(r.resolution_x, r.resolution_y, r.resolution_percentage),
+                output=(r.filepath, r.use_file_extension, r.image_settings.file_format),
+                shading=(shading.light, shading.color_type), view=scene.view_settings.view_transform,
+                samples=(scene.cycles.samples, scene.eevee.taa_render_samples), range=(scene.frame_start, scene.frame_end),
+                frame=scene.frame_current, world=scene.world, worlds=len(bpy.data.worlds))
+
+
+@pytest.mark.parametrize("kind", ["preview", "animation"])
+def test_a_render_gives_back_every_render_setting_it_changed(scene, tmp_path, kind):
+    apply.apply_motion(scene, synthetic_motion(frames=6), seed=0, frame_start=1)
+    r = scene.render
+    r.engine, r.resolution_x, r.resolution_y, r.resolution_percentage = "CYCLES", 1920, 1080, 50
+    r.filepath, r.image_settings.file_format = "//renders/shot_", "JPEG"
+    scene.display.shading.color_type = "OBJECT"
+    scene.view_settings.view_transform = "AgX" if "AgX" in [i.identifier for i in
+        scene.view_settings.bl_rna.properties["view_transform"].enum_items] else "Filmic"
+    scene.cycles.samples, scene.frame_current = 512, 3
+    scene.frame_start, scene.frame_end = 1, 6
+    before = _render_settings(scene)
+    if kind == "preview":
+        render.render_preview(scene, tmp_path / "preview.png", resolution=(64, 36))
+    else:
+        render.render_animation(scene, tmp_path / "anim.mp4", resolution=(64, 36), frame_range=(2, 4))
+    assert _render_settings(scene) == before
