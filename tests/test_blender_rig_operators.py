@@ -70,12 +70,14 @@ def test_map_retarget_lock_export_and_nla_from_the_panel(scene, tmp_path):
     assert {"flowmdm.retarget", "flowmdm.foot_lock", "flowmdm.push_nla", "FLOWMDM_MT_export"} <= set(layout.log["operators"])
     assert any(label.startswith("Skating ") for label in layout.log["labels"])
 
-    path = tmp_path / "character.glb"
+    # FBX here: the glTF exporter of the bpy 4.2.23 module can segfault headless on a second export in
+    # one process (in gather_tree.construct); every format's round trip is in test_blender_export.py
+    path = tmp_path / "character.fbx"
     assert bpy.ops.flowmdm.export(filepath=str(path)) == {'FINISHED'} and path.stat().st_size > 1000
     assert bpy.ops.flowmdm.push_nla() == {'FINISHED'}
     assert rig.animation_data.nla_tracks[-1].strips[0].name == action.name
     with pytest.raises(RuntimeError, match="no active take"):
-        bpy.ops.flowmdm.export(filepath=str(tmp_path / "again.fbx"))
+        bpy.ops.flowmdm.export(filepath=str(tmp_path / "again.bvh"))
 
 
 def test_root_mode_operator_moves_the_active_take_in_place(scene):
