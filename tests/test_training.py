@@ -212,3 +212,35 @@ def test_bands_without_samples_are_logged_as_missing_not_zero(tmp_path):
     assert sum(b is not None for b in bands) == 1          # one sample → one timestep band
     assert state["history"][0]["loss"] == next(b for b in bands if b is not None)
     assert lines[0].count("–") == 3
+
+
+def test_warm_start_copies_matching_weights_and_keeps_new_ones_fresh(tmp_path):
+    from model_core.checkpoint import load_checkpoint
+    from model_core.training.__main__ import main
+    from model_core.training.warm_start import warm_start
+
+    donor_path = tmp_path / "donor.pt"
+    assert main(["--preset", "tiny", "--sequences", "6", "--steps", "2", "--batch-size", "2", "--log-every", "1",
+                 "--out", str(donor_path)]) == 0
+    donor = load_checkpoint(donor_path).model
+    out = tmp_path / "warm.pt"
+    assert main(["--preset", "tiny", "--sequences", "6", "--steps", "1", "--batch-size", "2", "--lr", "0",
+                 "--init-from", str(donor_path), "--out", str(out)]) == 0
+    warm = load_checkpoint(out).model
+    for name, value in donor.network.state_dict().items():  # lr 0: the copied weights are the donor's
+        assert torch.equal(value, warm.network.state_dict()[name]), name
+    # a text encoder with another table size: that table starts fresh, the rest is copied
+    from model_core.text.learned import LearnedTextConfig, LearnedTextEncoder
+    other = LearnedTextEncoder(LearnedTextConfig(buckets=300, dim=32, layers=1, heads=2, ff_size=64))
+    warm.text_encoder = other
+    started = warm_start(warm, donor)
+    assert started.fresh == ["text_encoder.token_embedding.weight"]
+    assert torch.equal(other.projection.weight, donor.text_encoder.projection.weight)
+
+
+def test_warm_start_and_resume_are_refused_together(tmp_path, capsys):
+    from model_core.training.__main__ import main
+
+    assert main(["--preset", "tiny", "--resume", "--init-from", str(tmp_path / "a.pt"),
+                 "--out", str(tmp_path / "b.pt")]) == 2
+    assert "pass one of them" in capsys.readouterr().err

@@ -3,6 +3,7 @@
     python -m model_core.training --preset demo --out model_core/data/demo_model.pt
     python -m model_core.training --dataset humanml --data-dir dataset/HumanML3D --clip ViT-B-32.pt --out run.pt
     python -m model_core.training ... --resume        # continue the run stored at --out
+    python -m model_core.training --preset demo2 --init-from model_core/data/demo_model.pt --out demo2.pt
 """
 from __future__ import annotations
 
@@ -21,6 +22,7 @@ from ..network.denoiser import FlowMDM
 from ..text import build_text_encoder
 from ..text.learned import LearnedTextConfig, LearnedTextEncoder
 from .loop import TrainConfig, train
+from .warm_start import warm_start
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -56,6 +58,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--device", default="cpu")
     p.add_argument("--out", type=Path, required=True, help="checkpoint written every --save-every steps")
     p.add_argument("--resume", action="store_true", help="continue the run stored at --out")
+    p.add_argument("--init-from", type=Path, metavar="CHECKPOINT",
+                   help="start a new run from this checkpoint's weights where names and shapes match "
+                   "(fresh optimizer and step count); e.g. demo2 from the bundled demo model")
     return p.parse_args(argv)
 
 
@@ -122,6 +127,9 @@ def main(argv: list[str] | None = None) -> int:
     dataset, codec = build_dataset(args)
     print(f"{dataset.name}: {len(dataset)} samples, {sum(s.features.shape[0] for s in dataset.samples)} frames")
     resume_state = None
+    if args.resume and args.init_from:
+        print("error: --init-from starts a new run and --resume continues one; pass one of them", file=sys.stderr)
+        return 2
     if args.resume:
         if not args.out.exists():
             print(f"error: --resume given but {args.out} does not exist", file=sys.stderr)
@@ -134,6 +142,13 @@ def main(argv: list[str] | None = None) -> int:
             return 2
     else:
         model = new_model(args, codec).to(args.device)
+        if args.init_from:
+            try:
+                donor = load_checkpoint(args.init_from, clip_path=args.clip, device=args.device).model
+                print(f"warm start from {args.init_from}: {warm_start(model, donor).summary()}")
+            except (OSError, ValueError) as error:  # CheckpointError is a ValueError
+                print(f"error: --init-from {args.init_from}: {error}", file=sys.stderr)
+                return 2
     if isinstance(model.text_encoder, LearnedTextEncoder):
         model.text_encoder.to(args.device)
         model.text_encoder.vocabulary = training_vocabulary(dataset)
