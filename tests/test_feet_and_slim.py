@@ -87,7 +87,10 @@ def test_the_terms_add_to_the_x0_loss_and_zero_weights_are_the_old_loss_exactly(
 
     plain = loss()
     assert torch.equal(loss(lambda_fc=0.0, lambda_vel=0.0), plain)
-    fc = foot_contact_loss(codec, predicted, batch.features, batch.valid, 30.0).mean()
+    t = training_loss(model, batch, schedule, torch.Generator().manual_seed(0))[2]
+    signal = schedule.alphas_cumprod[t].float()  # the foot term counts as much as x_t still shows the motion
+    assert 0 < signal.min() < signal.max() < 1
+    fc = (signal * foot_contact_loss(codec, predicted, batch.features, batch.valid, 30.0)).mean()
     vel = velocity_loss(predicted, batch.features, batch.valid).mean()
     assert fc > 0 and vel > 0
     torch.testing.assert_close(loss(lambda_fc=2.0), plain + 2.0 * fc)

@@ -78,7 +78,8 @@ def training_loss(model, batch: Batch, schedule, generator: torch.Generator, bf1
                   root_weight: float = 1.0, lambda_fc: float = 0.0, lambda_vel: float = 0.0):
     """(mean loss, per-sample loss [B], timesteps [B]) for one batch.
 
-    lambda_fc / lambda_vel add the foot contact and velocity terms; at 0 they are not computed at all.
+    lambda_fc / lambda_vel add the foot contact and velocity terms; at 0 they are not computed at all. The foot
+    contact term of a sample is weighted by ᾱ_t, the share of the training motion still in its x_t.
     """
     cfg = model.config
     device = batch.features.device
@@ -95,8 +96,11 @@ def training_loss(model, batch: Batch, schedule, generator: torch.Generator, bf1
     error = ((x0_hat.float() - batch.features) ** 2 * weights).mean(dim=-1) * batch.valid  # [B, T]
     per_sample = error.sum(dim=1) / batch.valid.sum(dim=1).clamp_min(1)
     if lambda_fc:
-        per_sample = per_sample + lambda_fc * foot_contact_loss(model.codec, x0_hat.float(), batch.features,
-                                                                batch.valid, model.config.fps)
+        # weighted by the signal left in x_t (ᾱ_t): near pure noise x̂0 cannot know which foot stands, and
+        # an unweighted term taught the model to keep both feet still (kicks and walks came out standing)
+        signal = schedule.alphas_cumprod.to(device)[t.to(device)].float()
+        per_sample = per_sample + lambda_fc * signal * foot_contact_loss(
+            model.codec, x0_hat.float(), batch.features, batch.valid, model.config.fps)
     if lambda_vel:
         per_sample = per_sample + lambda_vel * velocity_loss(x0_hat.float(), batch.features, batch.valid)
     return per_sample.mean(), per_sample.detach(), t
