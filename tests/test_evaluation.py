@@ -119,3 +119,29 @@ def test_evaluate_demo_names_a_missing_paraphrase_file(tiny_checkpoint, tmp_path
     with pytest.raises(SystemExit, match="paraphrase set not found"):
         evaluate_demo.main(["--checkpoint", str(tiny_checkpoint), "--quick", "--steps", "2",
                             "--paraphrases", str(tmp_path / "absent.json")])
+
+
+def test_bpe_study_records_each_segment_in_its_situations(tiny_checkpoint, capsys):
+    assert evaluate_demo.main(["--checkpoint", str(tiny_checkpoint), "--quick", "--compositions", "1",
+                               "--steps", "2", "--library-clips", "5", "--precision", "fp32", "--bpe-study"]) == 0
+    printed = capsys.readouterr().out
+    segments = len(held_out_compositions(1)[0].actions)
+    rows = {line.split("|")[1].strip(): line.split("|") for line in printed.splitlines() if line.startswith("| ")}
+    assert int(rows["all segments"][2]) == segments
+    assert int(rows["at an end (one neighbour)"][2]) == 2 and int(rows["inside (two neighbours)"][2]) == segments - 2
+    by_length = sum(int(rows[r][2]) for r in ("short (< 2 s)", "medium (2-2.5 s)", "long (>= 2.5 s)") if r in rows)
+    assert by_length == segments
+    assert {"BPE (0.125)", "relative only"} <= set(rows) and "absolute only" not in rows  # the shared-miss table
+
+
+def test_bpe_study_situations_name_mirror_twins_and_gaits():
+    from model_core.evaluation.bpe_study import SegmentRecord, situations
+
+    turning = SegmentRecord("BPE", 0, 1, "turn left", "turn right", 50, ("turn right", "squat"))
+    rows = situations(turning, 30.0)
+    assert "a neighbour is its mirror twin" in rows and "gait beside another gait" in rows and "short (< 2 s)" in rows
+    assert turning.pulled and not turning.correct
+    waving = SegmentRecord("BPE", 0, 0, "wave left hand", "wave left hand", 80, ("run",))
+    assert situations(waving, 30.0) == ["all segments", "long (>= 2.5 s)", "at an end (one neighbour)",
+                                        "in-place action"]
+    assert not waving.pulled

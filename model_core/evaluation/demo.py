@@ -3,6 +3,7 @@
     python -m model_core.evaluate_demo [--checkpoint P] [--compositions N] [--steps 1000 50] [--seed S] [--quick]
     python -m model_core.evaluate_demo --editing [--steps 50]     # editing by inpainting, and paths
     python -m model_core.evaluate_demo --paraphrases [PATH] [--steps 50]  # held-out phrasings, action names
+    python -m model_core.evaluate_demo --bpe-study [--compositions 24] [--steps 10]  # BPE vs relative, per situation
 
 For each number of steps, every composition is sampled three ways (BPE at the model's fraction,
 absolute-only, relative-only) and scored for per-segment action accuracy (k-NN among real corpus clips),
@@ -19,6 +20,7 @@ import torch
 
 from ..checkpoint import load_model
 from ..demo import DEMO_CHECKPOINT
+from .bpe_study import bpe_study_report
 from .editing import editing_table, evaluate_editing, evaluate_paths
 from .language import PARAPHRASES, language_report, load_paraphrases
 from .reference import build_reference
@@ -47,6 +49,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--paraphrases", type=Path, nargs="?", const=PARAPHRASES, metavar="PATH",
                    help="score held-out paraphrases (default: the repository's tests/data/paraphrases.json) and "
                    "the corpus' own action names, one segment each, instead of the compositions")
+    p.add_argument("--bpe-study", action="store_true", help="per-segment accuracy of BPE, absolute-only and "
+                   "relative-only by situation (segment length, mirror-twin or gait neighbours, timeline ends)")
     return p.parse_args(argv)
 
 
@@ -134,6 +138,13 @@ def main(argv: list[str] | None = None) -> int:
     scenes = held_out_compositions(compositions, fps=model.config.fps)
     if args.editing:
         print(editing_report(model, scenes, reference, steps_list, args))
+        return 0
+    if args.bpe_study:
+        report = bpe_study_report(model, scenes, reference, steps_list, seed=args.seed, device=args.device,
+                                  precision=args.precision, progress=say)
+        print(report)
+        if args.markdown:
+            args.markdown.write_text(report + "\n")
         return 0
     results = []
     for steps in steps_list:
