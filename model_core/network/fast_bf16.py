@@ -22,6 +22,7 @@ were) and rebuilds itself when any of them changes (their version counters or st
 from __future__ import annotations
 
 import contextlib
+import functools
 from typing import Iterator
 
 import torch
@@ -30,6 +31,21 @@ import torch.nn.functional as F
 from .attention import OUTSIDE_GROUP, PAD_GROUP
 
 DTYPE = torch.bfloat16
+
+
+@functools.lru_cache(maxsize=1)
+def fused_linear_works() -> bool:
+    """Whether oneDNN's fused bf16 linear runs on this CPU: it needs AVX-512 (an AVX2-only AMD EPYC
+    raises "could not create a primitive descriptor"); without it the plain products are used."""
+    if not (torch.backends.mkldnn.is_available() and hasattr(torch.ops.mkldnn, "_linear_pointwise")):
+        return False
+    x, w, b = torch.zeros(2, 4, dtype=DTYPE), torch.zeros(4, 4, dtype=DTYPE), torch.zeros(4, dtype=DTYPE)
+    try:
+        torch.ops.mkldnn._linear_pointwise(x, w, b, "gelu", [], "none")
+        torch.ops.mkldnn._linear_pointwise.binary(x, x, w, b, "add")
+    except RuntimeError:
+        return False
+    return True
 
 
 def prepare_bf16(model) -> "Bf16Plan":
@@ -130,7 +146,7 @@ class Bf16Plan:
         self.dim_head, self.rotary_dim = cfg.dim_head, cfg.rotary_dim
         self.horizon = cfg.rpe_horizon
         self.block = max(16, min(self.horizon, 64))                               # as banded_attention
-        self.fused = torch.backends.mkldnn.is_available() and hasattr(torch.ops.mkldnn, "_linear_pointwise")
+        self.fused = fused_linear_works()
 
     # ---- switching -----------------------------------------------------------------------------------
     @contextlib.contextmanager
