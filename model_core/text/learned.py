@@ -150,7 +150,9 @@ class LearnedTextEncoder(nn.Module):
         if new:
             was_training = self.training
             self.eval()
-            self._cache.update(zip(new, self.forward(new).float()))
+            # one text at a time: a batched product may sum in another order, and a text's features must
+            # not depend on which other texts were encoded beside it (farm workers vs one batch process)
+            self._cache.update((text, self.forward([text])[0].float()) for text in new)
             nn.Module.train(self, was_training)  # restore the mode without clearing the cache
         return torch.stack([self._cache[t] for t in texts])
 
