@@ -128,7 +128,7 @@ def _check_outputs(job: Job, args) -> None:
 def plan_jobs(args) -> tuple[list[Job], list[Job]]:
     """(jobs to run, jobs skipped because all their outputs exist). Raises BatchError for bad input."""
     timeline = args.timeline or DEMO_TIMELINE
-    if args.steps < 1:
+    if args.steps is not None and args.steps < 1:
         raise BatchError(f"--steps must be at least 1, got {args.steps}")
     batch_character.check(args, BatchError)
     if timeline.is_dir():

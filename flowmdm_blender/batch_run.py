@@ -50,6 +50,8 @@ def run_jobs(args, jobs: list, skipped: list) -> int:
         device = model_cache.resolve_device(settings.device)
         precision = model_core.resolve_precision(settings.precision, device).name
         model = model_cache.get_model(settings.checkpoint, settings.clip_path, device, precision)
+        if args.steps is None:  # the model's own default; the summary records the number used
+            args.steps = settings.steps = model.config.sampling_steps
     except Exception as error:
         log().error(str(error))
         records += [{**base_record(job, args, "failed"), "error": str(error)} for job in jobs]

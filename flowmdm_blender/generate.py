@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import os
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -29,7 +30,7 @@ class Settings:
     checkpoint: str
     clip_path: str | None = None
     device: str = "auto"  # auto, cpu, cuda, cuda:N, mps
-    steps: int = 50
+    steps: int | None = None  # None: the model's default (50 for official checkpoints)
     guidance: float | None = None  # None: the model's default
     bpe_fraction: float | None = None
     dataset_hint: str = "procedural"
@@ -76,7 +77,7 @@ def settings_from_preferences(prefs) -> Settings:
         checkpoint=_absolute(paths[prefs.checkpoint_choice]),
         clip_path=_absolute(prefs.clip_path) if prefs.checkpoint_choice != 'DEMO' and prefs.clip_path else None,
         device=device,
-        steps=prefs.default_steps,
+        steps=prefs.default_steps or None,  # 0: the model's own default
         guidance=prefs.default_guidance if prefs.override_guidance else None,
         bpe_fraction=prefs.default_bpe_fraction if prefs.override_bpe else None,
         dataset_hint=CHOICE_DATASET[prefs.checkpoint_choice],
@@ -171,6 +172,8 @@ def run_request(request: GenerationRequest, progress: Callable[[int, int], None]
     if config.cond_mask_prob == 0:
         guidance = 1.0  # trained without text dropout: compose fixes it at 1, the record says so
     bpe_fraction = config.bpe_fraction if settings.bpe_fraction is None else settings.bpe_fraction
+    if settings.steps is None:  # the record names the steps used, so a take can be reproduced
+        settings = dataclasses.replace(settings, steps=config.sampling_steps)
     ordered = [request.strips[i] for i in in_time_order(request.strips)]
     options = dict(steps=settings.steps, guidance=guidance, bpe_fraction=bpe_fraction, seed=request.seed,
                    device=device, precision=precision, sampler=settings.sampler, progress=progress, cancel=cancel,

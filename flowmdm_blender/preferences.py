@@ -42,7 +42,10 @@ class FLOWMDM_AP_preferences(bpy.types.AddonPreferences):
                                     description="SMPL / SMPL-H .pkl or .npz: exact rest joints and a skinned body mesh")
     device: EnumProperty(name="Device", items=DEVICE_CHOICES, default='AUTO')
     cuda_index: IntProperty(name="GPU", description="CUDA device index", default=0, min=0)
-    default_steps: IntProperty(name="Steps", description="Denoising steps (1000 = the paper; 50 is fast)", default=50, min=1, max=1000)
+    default_steps: IntProperty(
+        name="Steps", description="Denoising steps; 0 = the model's own default (50 for official checkpoints, "
+        "fewer where the checkpoint stores a measured default, as the bundled demo model does); 1000 = the paper",
+        default=0, min=0, max=1000)
     override_guidance: BoolProperty(name="Override Guidance", description="Off: the model's own default", default=False)
     default_guidance: FloatProperty(name="Guidance", default=1.5, min=0.0, max=20.0)
     override_bpe: BoolProperty(name="Override BPE Fraction", description="Off: the model's own default", default=False)
@@ -69,6 +72,8 @@ class FLOWMDM_AP_preferences(bpy.types.AddonPreferences):
         box = layout.box()
         box.label(text="Defaults")
         box.prop(self, "default_steps")
+        if self.default_steps == 0:
+            box.label(text="Steps 0: each model's own default (50 for official checkpoints)", icon='INFO')
         for toggle, value in (("override_guidance", "default_guidance"), ("override_bpe", "default_bpe_fraction")):
             row = box.row(align=True)
             row.prop(self, toggle, text="")

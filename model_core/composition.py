@@ -163,6 +163,7 @@ class SamplingOptions:
         """The caller's values, or ValueError naming the one that cannot be used."""
         if sampler not in ("ddpm", "ddim"):
             raise ValueError(f"sampler must be 'ddpm' or 'ddim', got {sampler!r}")
+        steps = config.sampling_steps if steps is None else steps
         if isinstance(steps, bool) or not isinstance(steps, numbers.Integral) \
                 or not 1 <= steps <= config.diffusion_steps:
             raise ValueError(f"steps must be a whole number from 1 to {config.diffusion_steps}, got {steps!r}")
@@ -226,7 +227,7 @@ def motion_from_features(model, features: torch.Tensor, texts: list[str], length
                   paths=list(paths) if paths and any(p is not None for p in paths) else [])
 
 
-def compose(model, segments, steps: int = 50, guidance: float | None = None,
+def compose(model, segments, steps: int | None = None, guidance: float | None = None,
             bpe_fraction: float | None = None, seed: int = 0, device: str | torch.device = "cpu",
             precision: str = "auto", sampler: str = "ddpm",
             progress: Callable[[int, int], None] | None = None, cancel: CancelToken | None = None,
@@ -234,7 +235,8 @@ def compose(model, segments, steps: int = 50, guidance: float | None = None,
             path_heading: bool = False) -> Motion:
     """Generate one motion for `segments` [(text, frames), ...] in the model's frames and fps.
 
-    guidance / bpe_fraction default to the model's (Babel 1.5 / 0.125, HumanML3D 2.5 / 0.06).
+    steps / guidance / bpe_fraction default to the model's (official checkpoints: 50 steps; Babel 1.5 / 0.125,
+    HumanML3D 2.5 / 0.06; the bundled demo model stores its own measured steps and guidance).
     `steps` < diffusion_steps respaces the chain; `sampler` picks ancestral DDPM or DDIM (eta 0).
     `progress(step, total)` runs after every step; `cancel.is_set()` is checked between steps and
     raises Cancelled. `skeleton` sets the bone lengths of the output joints/rotations. A model on

@@ -198,7 +198,7 @@ def blend_frames(config) -> int:
     return int(round(BLEND_SECONDS * config.fps))
 
 
-def regenerate(model, previous: Motion, segments, strips=(), steps: int = 50, guidance: float | None = None,
+def regenerate(model, previous: Motion, segments, strips=(), steps: int | None = None, guidance: float | None = None,
                bpe_fraction: float | None = None, seed: int = 0, device: str | torch.device = "cpu",
                precision: str = "auto", sampler: str = "ddpm",
                progress: Callable[[int, int], None] | None = None, cancel: CancelToken | None = None,
@@ -227,7 +227,7 @@ def regenerate(model, previous: Motion, segments, strips=(), steps: int = 50, gu
                         renoise=renoise, ramp_from=ramp_from)
 
 
-def continue_from(model, previous: Motion, segments, at_frame: int | None = None, steps: int = 50,
+def continue_from(model, previous: Motion, segments, at_frame: int | None = None, steps: int | None = None,
                   guidance: float | None = None, bpe_fraction: float | None = None, seed: int = 0,
                   device: str | torch.device = "cpu", precision: str = "auto", sampler: str = "ddpm",
                   progress: Callable[[int, int], None] | None = None, cancel: CancelToken | None = None,

@@ -323,3 +323,20 @@ def test_top_level_main_in_a_process_that_already_has_bpy(tmp_path, tiny_checkpo
     finally:
         bpy.ops.wm.read_homefile(use_empty=True)
     assert out.is_file() and "bl_ext.user_default.flowmdm" in bpy.context.preferences.addons
+
+
+def test_batch_without_steps_runs_the_models_own_default_and_records_it(tmp_path, flowmdm_extension):
+    from model_core.loaded_model import LoadedModel
+    from model_core.text import LearnedTextConfig, LearnedTextEncoder
+    from model_factory import tiny_model, write_own_checkpoint
+
+    network = tiny_model(seed=0)
+    network.config.sampling_steps = 3  # as the bundled demo model stores its measured default
+    encoder = LearnedTextEncoder(LearnedTextConfig(dim=32, layers=1, heads=2, ff_size=64)).eval()
+    checkpoint = write_own_checkpoint(tmp_path / "three.pt", LoadedModel(network, encoder))
+    summary = tmp_path / "summary.json"
+    result = run_batch(write_timeline(tmp_path / "walk.json"), "--out", tmp_path / "walk.blend",
+                       "--checkpoint", checkpoint, "--summary", summary)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert "3/3" in result.stderr
+    assert json.loads(summary.read_text())["jobs"][0]["settings"]["steps"] == 3

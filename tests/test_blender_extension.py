@@ -122,7 +122,7 @@ def test_installs_from_the_zip_into_an_isolated_user_folder_and_registers(built_
     assert len(info["operators"]) == 15
     assert "FLOWMDM_PT_view3d_strips" in info["panels"] and "FLOWMDM_PT_dopesheet_strips" in info["panels"]
     assert info["scene_props"] == ["flowmdm_strips", "flowmdm_strip_index", "flowmdm"] and info["job_prop"]
-    assert info["prefs"] == ["DEMO", "AUTO", 50]
+    assert info["prefs"] == ["DEMO", "AUTO", 0]  # steps 0: each model's own default
     assert info["user_path"].startswith(str(tmp_path / "user" / "extensions" / ".user" / "user_default" / "flowmdm"))
     assert _tagged(run.stdout, "DISABLED") == {"scene_props_left": False}
     take = _tagged(run.stdout, "TAKE")

@@ -194,6 +194,9 @@ def test_preferences_become_plain_settings(prefs, tiny_checkpoint_path):
     prefs.checkpoint_choice = 'DEMO'
     demo = generate.settings_from_preferences(prefs)
     assert demo.checkpoint.endswith("demo_model.pt") and demo.clip_path is None and demo.dataset_hint == "procedural"
+    prefs.default_steps = 0  # each model's own default
+    assert generate.settings_from_preferences(prefs).steps is None
+    prefs.default_steps = 3
     prefs.device, prefs.override_guidance = 'CPU', False
 
 

@@ -86,6 +86,13 @@ def test_every_take_records_what_made_it(scene, prefs, tiny_checkpoint_path):
     assert (record["strip_starts"], record["strip_lengths"]) == ([1, 41], [40, 35])
 
 
+def test_steps_0_runs_the_models_own_default_and_the_take_records_the_number(scene, prefs):
+    prefs.default_steps = 0  # the preferences' default: each model's own (the tiny model stores none: 50)
+    bpy.ops.flowmdm.generate()
+    record = module("flowmdm_blender.provenance").read(armature(scene).animation_data.action)
+    assert record["steps"] == 50
+
+
 def test_reproduce_take_gives_the_same_motion_whatever_changed_since(scene, prefs):
     bpy.ops.flowmdm.generate()
     ob = armature(scene)

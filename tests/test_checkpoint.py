@@ -39,6 +39,7 @@ def test_args_json_maps_official_fields():
     babel = FlowMDMConfig.from_args_json({**args, "dataset": "babel", "rpe_horizon": -1})
     assert (babel.feature_dim, babel.fps, babel.rpe_horizon, babel.guidance) == (135, 30.0, 200, 1.5)
     assert babel.bpe_fraction == pytest.approx(0.125)
+    assert cfg.sampling_steps == babel.sampling_steps == 50   # official checkpoints: the engine's 50 steps
 
 
 def test_args_json_missing_or_unsupported_fields():

@@ -178,3 +178,21 @@ def test_importing_the_package_does_not_import_torch(module):
     repo = Path(__file__).resolve().parents[1]
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=repo)
     assert out.stdout.strip() == "False"
+
+
+def test_steps_default_to_the_models_own(babel_model, monkeypatch):
+    """compose() without steps runs the model's stored default chain (50 for official checkpoints)."""
+    import dataclasses
+
+    from model_core.network.config import FlowMDMConfig
+
+    assert babel_model.config.sampling_steps == 50
+    calls = []
+    monkeypatch.setattr(babel_model.network, "config", dataclasses.replace(babel_model.config, sampling_steps=3))
+    compose(babel_model, SEGMENTS, seed=5, precision="fp32", progress=lambda step, total: calls.append(total))
+    assert calls and set(calls) == {3} and len(calls) == 3
+    explicit = compose(babel_model, SEGMENTS, steps=3, seed=5, precision="fp32")
+    implicit = compose(babel_model, SEGMENTS, seed=5, precision="fp32")
+    assert np.array_equal(explicit.features, implicit.features)
+    with pytest.raises(ValueError, match="sampling_steps' = 2000 is more than"):
+        FlowMDMConfig(dataset="babel", sampling_steps=2000)

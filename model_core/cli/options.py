@@ -11,7 +11,9 @@ def add_sampling_arguments(parser: argparse.ArgumentParser, seed: int, device: s
     parser.add_argument("--checkpoint", type=Path, help="official model*.pt (args.json beside it) or a checkpoint "
                         "trained by this project (default: the bundled demo model)")
     parser.add_argument("--clip", type=Path, help="CLIP ViT-B/32 weights file (official checkpoints)")
-    parser.add_argument("--steps", type=int, default=50, help="denoising steps (1000 = official; default 50)")
+    parser.add_argument("--steps", type=int, help="denoising steps (1000 = the paper's chain; default: the "
+                        "model's own, 50 for official checkpoints, fewer where a checkpoint stores a measured "
+                        "default such as the bundled demo model)")
     parser.add_argument("--guidance", type=float, help="classifier-free guidance scale (default: the model's)")
     parser.add_argument("--bpe-fraction", type=float, help="share of the chain denoised with absolute "
                         "encodings (default: the model's)")

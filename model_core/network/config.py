@@ -17,13 +17,16 @@ from typing import Any
 # - trained segment range in frames: Babel evaluation GT segments are 30-200 frames (training chains of
 #   45-250 frames in total); HumanML3D clips are 40-196 frames (40 <= len < 200, cropped to 196).
 # - procedural: the project's own corpus, Babel representation at 30 fps, actions of 1-5 s.
+# - sampling_steps: the respaced chain a caller gets when it names no steps. 50 for every official
+#   checkpoint (the engine's measured default); a checkpoint of ours may store fewer where measured
+#   (the bundled demo model: README "Evaluation").
 DATASET_DEFAULTS: dict[str, dict[str, Any]] = {
     "babel": dict(feature_dim=135, fps=30.0, bpe_fraction=0.125, guidance=1.5,
-                  min_segment_frames=30, max_segment_frames=200),
+                  min_segment_frames=30, max_segment_frames=200, sampling_steps=50),
     "humanml": dict(feature_dim=263, fps=20.0, bpe_fraction=0.06, guidance=2.5,
-                    min_segment_frames=40, max_segment_frames=196),
+                    min_segment_frames=40, max_segment_frames=196, sampling_steps=50),
     "procedural": dict(feature_dim=135, fps=30.0, bpe_fraction=0.125, guidance=1.5,
-                       min_segment_frames=30, max_segment_frames=150),
+                       min_segment_frames=30, max_segment_frames=150, sampling_steps=50),
 }
 
 # args.json fields that fix the architecture; an official file always has them (vars(args) is dumped whole).
@@ -41,6 +44,7 @@ SIZE_LIMITS: dict[str, tuple[int, int]] = {
     "rpe_horizon": (1, 5000),          # [100, 150, 200]
     "clip_dim": (1, 4096),             # [512]
     "diffusion_steps": (1, 10000),     # [1000]
+    "sampling_steps": (1, 10000),      # [50]; also at most diffusion_steps
     "min_segment_frames": (1, 100000),
     "max_segment_frames": (1, 100000),
     "max_total_frames": (1, 1000000),  # [10000]
@@ -81,6 +85,7 @@ class FlowMDMConfig:
     min_segment_frames: int | None = None  # trained segment range (outside it: warn, not fail)
     max_segment_frames: int | None = None
     max_total_frames: int = 10000         # composition length the engine accepts (memory grows as T*H)
+    sampling_steps: int | None = None     # default denoising steps when a caller names none
 
     def __post_init__(self) -> None:
         if self.dataset not in DATASET_DEFAULTS:
@@ -89,6 +94,9 @@ class FlowMDMConfig:
             if getattr(self, name) is None:
                 setattr(self, name, value)
         self._check_sizes()
+        if self.sampling_steps > self.diffusion_steps:
+            raise ValueError(f"field 'sampling_steps' = {self.sampling_steps} is more than the chain's "
+                             f"diffusion_steps = {self.diffusion_steps}")
         if self.latent_dim % 2:
             raise ValueError(f"field 'latent_dim' must be even (sin|cos positional encoding), got {self.latent_dim}")
         if self.rotary_dim % 2:
