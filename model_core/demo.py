@@ -17,8 +17,9 @@ if TYPE_CHECKING:  # the text encoder module imports torch; DEMO_CHECKPOINT user
 
 DEMO_CHECKPOINT = Path(__file__).resolve().parent / "data" / "demo_model.pt"
 # The texts the bundled model was trained on (corpus/phrases.py), for the vocabulary help of checkpoints that
-# do not list their words; "fixed" is the first demo model. The demo2 run stores its words in the checkpoint.
-DEMO_PHRASING = "fixed"
+# do not list their words: the bundled (demo2) model was trained on the rich generator and also stores its words
+# in the checkpoint; "fixed" is the first demo model's.
+DEMO_PHRASING = "rich"
 
 # The corpus is generated with this seed and size; the training RNG uses TRAIN_SEED.
 CORPUS_SEED = 0
@@ -30,11 +31,16 @@ TRAIN_SEED = 0
 # (seed 1234, never the evaluation's) at 7,000 steps, 2.0 / 2.5 / 4.0 scored 72.6 / 74.2 / 71.0 % accuracy.
 DEMO_GUIDANCE = 2.5
 
+# Default denoising steps of the bundled model: the fewest that keep the held-out evaluation within one
+# segment of 50 steps (BPE 54 / 54 / 52 of 65 at 10 / 20 / 50 steps, 49 at 5; README "Evaluation").
+DEMO_STEPS = 10
+
 
 def demo_config(dataset: str = "procedural") -> FlowMDMConfig:
     """Same architecture as the official model at a size a 2-core CPU trains in about an hour."""
     return FlowMDMConfig(dataset=dataset, latent_dim=128, layers=4, num_heads=4, dim_head=32, ff_size=256,
-                         rpe_horizon=60, dropout=0.1, guidance=DEMO_GUIDANCE if dataset == "procedural" else None)
+                         rpe_horizon=60, dropout=0.1, guidance=DEMO_GUIDANCE if dataset == "procedural" else None,
+                         sampling_steps=DEMO_STEPS if dataset == "procedural" else None)
 
 
 def demo_text_config() -> LearnedTextConfig:

@@ -31,8 +31,8 @@ def model_vocabulary(model) -> frozenset[str] | None:
     words = getattr(encoder, "vocabulary", None)
     if words is not None:
         return frozenset(words)
-    if type(encoder).__name__ == "LearnedTextEncoder":
-        return demo_vocabulary()
+    if type(encoder).__name__ == "LearnedTextEncoder":  # stores no words: the first demo model
+        return demo_vocabulary("fixed")
     return None
 
 

@@ -1,6 +1,6 @@
 """Measure foot locking on the demo model's held-out compositions (issue 9's target) for the README.
 
-    .venv/bin/python scripts/measure_foot_lock.py [--compositions 8] [--steps 50]
+    .venv/bin/python scripts/measure_foot_lock.py [--compositions 8] [--steps 50] [--checkpoint P]
 
 The compositions, seeds (one per index), precision and classifier are those of
 ``python -m model_core.evaluate_demo`` (BPE at the model's fraction). Each motion is applied as a take
@@ -31,7 +31,7 @@ from model_core.demo import DEMO_CHECKPOINT  # noqa: E402
 from model_core.evaluation.features import FEATURE_NAMES  # noqa: E402
 from model_core.evaluation.reference import build_reference, segment_features  # noqa: E402
 from model_core.evaluation.scenarios import held_out_compositions  # noqa: E402
-from model_core.skeleton import NUM_BODY_JOINTS, SMPL_JOINT_NAMES  # noqa: E402
+from model_core.motion.skeleton import NUM_BODY_JOINTS, SMPL_JOINT_NAMES  # noqa: E402
 
 NAMES = list(SMPL_JOINT_NAMES[:NUM_BODY_JOINTS])
 ABOVE_HIPS = [NAMES.index(n) for n in (
@@ -69,9 +69,10 @@ def main() -> None:
     parser.add_argument("--compositions", type=int, default=8)
     parser.add_argument("--steps", type=int, default=50)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--checkpoint", type=Path, default=DEMO_CHECKPOINT, help="default: the bundled demo model")
     args = parser.parse_args()
     torch.set_num_threads(1)  # as evaluate_demo's default: the same numbers
-    model = load_model(DEMO_CHECKPOINT, precision="auto")
+    model = load_model(args.checkpoint, precision="auto")
     if model.config.fps != 30:
         raise SystemExit(f"the scene runs at 30 fps so frames map 1:1; this model runs at {model.config.fps}")
     reference = build_reference()
