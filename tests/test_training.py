@@ -16,7 +16,7 @@ from model_core.text.learned import LearnedTextConfig, LearnedTextEncoder
 from model_core.training.babel_data import babel_dataset, chains, contiguous_durations, label_segments
 from model_core.training.data import MotionDataset, MotionSample, collate
 from model_core.training.humanml_data import humanml_dataset
-from model_core.training.loop import TrainConfig, train, training_loss
+from model_core.training.loop import TrainConfig, learning_rate, train, training_loss
 from model_core.loaded_model import LoadedModel
 
 TEXTS = ["walk forward", "jump in place", "wave the right hand"]
@@ -105,11 +105,13 @@ def test_a_root_weight_that_is_not_positive_is_refused(root_weight):
         TrainConfig(root_weight=root_weight)
 
 
-def test_resumed_run_equals_uninterrupted_run(tmp_path):
+@pytest.mark.parametrize("anneal_steps", [0, 2])
+def test_resumed_run_equals_uninterrupted_run(tmp_path, anneal_steps):
+    """Also with an anneal added on resume: the first half at a constant rate is the same either way."""
     data = structured_dataset()
     straight = tiny_trainable_model()
-    state = train(straight, data, TrainConfig(steps=6, batch_size=4, save_every=100), tmp_path / "a.pt",
-                  log=lambda _: None, progress=False)
+    state = train(straight, data, TrainConfig(steps=6, batch_size=4, save_every=100, anneal_steps=anneal_steps),
+                  tmp_path / "a.pt", log=lambda _: None, progress=False)
     assert [h["step"] for h in state["history"]] == [6]
 
     first = tiny_trainable_model()
@@ -119,12 +121,37 @@ def test_resumed_run_equals_uninterrupted_run(tmp_path):
     assert checkpoint.train_state["step"] == 3
     resumed = checkpoint.model
     resumed.text_encoder.requires_grad_(True)
-    train(resumed, data, TrainConfig(steps=6, batch_size=4, save_every=100), tmp_path / "b.pt",
-          resume_state=checkpoint.train_state, log=lambda _: None, progress=False)
+    train(resumed, data, TrainConfig(steps=6, batch_size=4, save_every=100, anneal_steps=anneal_steps),
+          tmp_path / "b.pt", resume_state=checkpoint.train_state, log=lambda _: None, progress=False)
     for (name, p), q in zip(straight.network.state_dict().items(), resumed.network.state_dict().values()):
         torch.testing.assert_close(p, q, rtol=0, atol=1e-6, msg=name)
     for p, q in zip(straight.text_encoder.state_dict().values(), resumed.text_encoder.state_dict().values()):
         torch.testing.assert_close(p, q, rtol=0, atol=1e-6)
+
+
+def test_anneal_decays_the_learning_rate_linearly_over_the_last_steps():
+    config = TrainConfig(steps=10, lr=1e-3, anneal_steps=4)
+    assert [learning_rate(config, step) for step in range(10)] == pytest.approx(
+        [1e-3] * 6 + [1e-3, 0.75e-3, 0.5e-3, 0.25e-3])
+    assert {learning_rate(TrainConfig(steps=10, lr=1e-3), step) for step in range(10)} == {1e-3}
+
+
+def test_the_optimizer_takes_the_learning_rate_of_the_config_not_of_the_stored_state(tmp_path):
+    data = structured_dataset()
+    model = tiny_trainable_model()
+    train(model, data, TrainConfig(steps=2, batch_size=4, lr=1e-3), tmp_path / "a.pt", log=lambda _: None,
+          progress=False)
+    checkpoint = load_checkpoint(tmp_path / "a.pt")
+    checkpoint.model.text_encoder.requires_grad_(True)
+    state = train(checkpoint.model, data, TrainConfig(steps=6, batch_size=4, lr=1e-3, anneal_steps=4),
+                  tmp_path / "a.pt", resume_state=checkpoint.train_state, log=lambda _: None, progress=False)
+    assert [g["lr"] for g in state["optimizer"]["param_groups"]] == [pytest.approx(0.25e-3)]
+
+
+@pytest.mark.parametrize("anneal_steps", [-1, 11])
+def test_an_anneal_outside_the_run_is_refused(anneal_steps):
+    with pytest.raises(ValueError, match="anneal-steps must be between 0"):
+        TrainConfig(steps=10, anneal_steps=anneal_steps)
 
 
 def test_humanml_layout(tmp_path):

@@ -42,6 +42,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--steps", type=int, default=20000)
     p.add_argument("--batch-size", type=int, default=32)
     p.add_argument("--lr", type=float, default=1e-4)
+    p.add_argument("--anneal-steps", type=int, default=0, metavar="N",
+                   help="decay the learning rate linearly to 0 over the last N of --steps (0 = constant); "
+                   "can be added when resuming a constant-rate run")
     p.add_argument("--seed", type=int, default=demo.TRAIN_SEED)
     p.add_argument("--save-every", type=int, default=500)
     p.add_argument("--log-every", type=int, default=100)
@@ -116,7 +119,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         config = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, seed=args.seed,
                              save_every=args.save_every, log_every=args.log_every, bf16=args.bf16,
-                             root_weight=args.root_weight, lambda_fc=args.lambda_fc, lambda_vel=args.lambda_vel)
+                             root_weight=args.root_weight, lambda_fc=args.lambda_fc, lambda_vel=args.lambda_vel,
+                             anneal_steps=args.anneal_steps)
     except ValueError as error:
         print(f"error: --{error}", file=sys.stderr)
         return 2

@@ -36,6 +36,7 @@ class TrainConfig:
     root_weight: float = 1.0    # weight of the codec's root channels in the x0 loss; 1 = the official plain mean
     lambda_fc: float = 0.0      # foot contact term (feet.py); 0 = the official x0 loss alone
     lambda_vel: float = 0.0     # feature velocity term (feet.py)
+    anneal_steps: int = 0       # the last N of `steps` decay the learning rate linearly to 0; 0 = constant
 
     def __post_init__(self):
         if not self.root_weight > 0:  # 0 ignores, a negative weight rewards root error
@@ -43,9 +44,21 @@ class TrainConfig:
         for name in ("lambda_fc", "lambda_vel"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name.replace('_', '-')} must be 0 (off) or positive, got {getattr(self, name)}")
+        if not 0 <= self.anneal_steps <= self.steps:
+            raise ValueError(f"anneal-steps must be between 0 (constant learning rate) and --steps ({self.steps}), "
+                             f"got {self.anneal_steps}")
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+def learning_rate(config: TrainConfig, step: int) -> float:
+    """The learning rate of optimizer step `step` (0-based): constant, then a linear decay to 0 over the last
+    `anneal_steps` steps. A function of the step alone, so a resumed run follows the same schedule, and a
+    constant-rate run can be resumed with an anneal added at its end."""
+    if config.anneal_steps and step >= config.steps - config.anneal_steps:
+        return config.lr * (config.steps - step) / config.anneal_steps
+    return config.lr
 
 
 def batch_text_features(model, batch: Batch) -> torch.Tensor:
@@ -156,6 +169,8 @@ def train(model, dataset: MotionDataset, config: TrainConfig, out_path: str | Pa
         loss.backward()
         if config.grad_clip:
             torch.nn.utils.clip_grad_norm_(params, config.grad_clip)
+        for group in optimizer.param_groups:  # from the config, not the stored state: --lr holds on --resume too
+            group["lr"] = learning_rate(config, step)
         optimizer.step()
         step += 1
         band = (t * TIMESTEP_BANDS // schedule.num_steps).clamp(max=TIMESTEP_BANDS - 1)
