@@ -1,6 +1,6 @@
 """Measure foot locking on the demo model's held-out compositions (issue 9's target) for the README.
 
-    .venv/bin/python scripts/measure_foot_lock.py [--compositions 8] [--steps 50] [--checkpoint P]
+    .venv/bin/python scripts/measure_foot_lock.py [--compositions 8] [--steps 50] [--checkpoint P] [--precision fp32]
 
 The compositions, seeds (one per index), precision and classifier are those of
 ``python -m model_core.evaluate_demo`` (BPE at the model's fraction). Each motion is applied as a take
@@ -70,9 +70,11 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=50)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--checkpoint", type=Path, default=DEMO_CHECKPOINT, help="default: the bundled demo model")
+    parser.add_argument("--precision", choices=("auto", "fp32", "bf16"), default="auto",
+                        help="as evaluate_demo's --precision (auto is bf16 on CPUs with AVX-512 BF16 or AMX)")
     args = parser.parse_args()
     torch.set_num_threads(1)  # as evaluate_demo's default: the same numbers
-    model = load_model(args.checkpoint, precision="auto")
+    model = load_model(args.checkpoint, precision=args.precision)
     if model.config.fps != 30:
         raise SystemExit(f"the scene runs at 30 fps so frames map 1:1; this model runs at {model.config.fps}")
     reference = build_reference()
