@@ -196,7 +196,9 @@ def denoise_frames(model, options: SamplingOptions, text_features: torch.Tensor,
     schedule = chain_schedule(options.steps, options.sampler, config.diffusion_steps)
     x_T = torch.randn((1, sum(lengths), config.feature_dim), generator=generator).to(device)
     denoise = GuidedDenoiser(network, text_features, torch.tensor([lengths], device=device), options.guidance,
-                             options.bpe_fraction, schedule.num_timesteps, options.precision.context_for(network))
+                             options.bpe_fraction, schedule.num_timesteps, options.precision.context_for(network),
+                             final_timestep=int(schedule.timesteps[0]),
+                             final_autocast=options.precision.final_step_context_for(network))
     alphas = official_schedule(config.diffusion_steps, config.diffusion_steps).alphas_cumprod
     for known in (keep, path):
         if known is not None:

@@ -71,6 +71,23 @@ def test_ddim_and_bf16_run(babel_model):
     assert np.abs(ddim.features - bf16.features).max() < 0.5
 
 
+@pytest.mark.parametrize("sampler", ["ddpm", "ddim"])
+def test_reduced_precision_runs_the_chains_last_network_call_in_fp32(babel_model, sampler):
+    """The last x̂0 is the result: bf16's rounding of it showed as foot skating (README, Evaluation)."""
+    autocast_on = []
+    hook = babel_model.network.register_forward_hook(
+        lambda module, args, out: autocast_on.append(torch.is_autocast_enabled("cpu")))
+    try:
+        compose(babel_model, SEGMENTS, steps=4, sampler=sampler, precision="bf16")
+        per_call = len(autocast_on) // 4          # guidance: conditional and unconditional passes
+        assert per_call >= 1 and autocast_on == [True] * (3 * per_call) + [False] * per_call
+        autocast_on.clear()
+        compose(babel_model, SEGMENTS, steps=4, sampler=sampler, precision="fp32")
+        assert autocast_on and not any(autocast_on)
+    finally:
+        hook.remove()
+
+
 def test_progress_and_cancel(babel_model):
     seen = []
     compose(babel_model, SEGMENTS, steps=5, progress=lambda i, n: seen.append((i, n)))

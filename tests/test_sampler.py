@@ -180,6 +180,40 @@ def test_bf16_autocast_runs_the_network_in_bf16_and_keeps_the_chain_fp32():
     assert seen == [torch.bfloat16] * 3 and x0.dtype == torch.float32
 
 
+def test_the_final_timestep_runs_under_its_own_context():
+    import contextlib
+    used, calls = [], []
+
+    def context(name):
+        @contextlib.contextmanager
+        def enter():
+            used.append(name)
+            yield
+        return enter
+
+    class Recorder:
+        def predict_x0(self, x_t, t, text_features, lengths, absolute):
+            calls.append(int(t[0]))
+            return 0.5 * x_t
+
+    x_T, features, lengths = _inputs()
+    schedule = diffusion.official_schedule(4)
+    denoise = GuidedDenoiser(Recorder(), features, lengths, 1.0, 0.1, schedule.num_timesteps,
+                             autocast=context("reduced"), final_timestep=int(schedule.timesteps[0]),
+                             final_autocast=context("fp32"))
+    sampler.sampler_named("ddpm")(denoise, x_T, schedule, generator=torch.Generator().manual_seed(0))
+    assert used == ["reduced"] * 3 + ["fp32"] and calls[-1] == int(schedule.timesteps[0])
+
+
+def test_only_reduced_precisions_change_the_final_call():
+    from model_core.network.precision import resolve_precision
+    assert resolve_precision("fp32", "cpu").final_step_context_for(object()) is None
+    final = resolve_precision("bf16", "cpu").final_step_context_for(object())
+    with final():
+        assert not torch.is_autocast_enabled("cpu")
+        assert torch.nn.Linear(3, 3)(torch.ones(1, 3)).dtype == torch.float32
+
+
 def test_the_schedule_carries_its_training_length():
     assert diffusion.official_schedule(50).num_timesteps == 1000
     assert diffusion.chain_schedule(10, "ddim", 500).num_timesteps == 500

@@ -62,11 +62,15 @@ class GuidedDenoiser:
     `model.predict_x0(x_t, t, text_features, lengths, absolute)` is the network's contract;
     `text_features` [B, S, clip_dim], `lengths` [B, S]. `autocast` wraps each network call (see
     precision.py); the result comes back in x_t's dtype, so the chain keeps its own precision.
+    `final_autocast` wraps the call at `final_timestep` (the chain's last) instead: compositions run it
+    in fp32, since the last x̂0 is the result and bf16's rounding of it shows as jittering feet (demo
+    model, 10 steps: foot skating 0.103 m/s all bf16, 0.083 with the last call fp32, as all fp32).
     """
 
     def __init__(self, model, text_features: torch.Tensor, lengths: torch.Tensor, guidance: float,
                  bpe_fraction: float, num_timesteps: int = 1000,
-                 autocast: Callable[[], ContextManager] = contextlib.nullcontext):
+                 autocast: Callable[[], ContextManager] = contextlib.nullcontext,
+                 final_timestep: int = 0, final_autocast: Callable[[], ContextManager] | None = None):
         if not 0.0 <= bpe_fraction <= 1.0:
             raise ValueError(f"bpe_fraction must be in [0, 1], got {bpe_fraction}")
         self.model = model
@@ -76,13 +80,16 @@ class GuidedDenoiser:
         self.bpe_fraction = float(bpe_fraction)
         self.num_timesteps = int(num_timesteps)
         self.autocast = autocast
+        self.final_timestep = int(final_timestep)
+        self.final_autocast = final_autocast
 
     def is_absolute(self, t: int) -> bool:
         return uses_absolute(t, self.bpe_fraction, self.num_timesteps)
 
     def __call__(self, x_t: torch.Tensor, t: int) -> torch.Tensor:
         steps = torch.full((x_t.shape[0],), int(t), dtype=torch.long, device=x_t.device)
-        with self.autocast():
+        final = self.final_autocast is not None and int(t) == self.final_timestep
+        with (self.final_autocast if final else self.autocast)():
             x0 = guided_x0(self.model, x_t, steps, self.text_features, self.lengths, self.guidance,
                            self.is_absolute(int(t)))
         return x0.to(x_t.dtype)

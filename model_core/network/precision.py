@@ -2,7 +2,8 @@
 
 "auto" picks bf16 on CPUs with native bf16 matrix units (AMX / AVX512-BF16), where it is several
 times faster than fp32; fp16 on CUDA (its tensor cores' native type); fp32 anywhere else.
-The diffusion chain itself always stays in fp32; only the network runs in reduced precision.
+The diffusion chain itself always stays in fp32; only the network runs in reduced precision, and not
+for the chain's last call, whose x̂0 is the result (`final_step_context_for`).
 
 A model prepared for bf16 (`load_model(path, precision="bf16")`, fast_bf16.py) runs bf16 by itself:
 `Precision.context_for(model)` then wraps its calls in nothing (no autocast again), and asking it
@@ -44,6 +45,11 @@ class Precision:
         if self.name == "fp32":
             return contextlib.nullcontext()
         return torch.autocast(self.device_type, dtype=_DTYPES[self.name])
+
+    def final_step_context_for(self, model) -> Callable[[], ContextManager] | None:
+        """What wraps the chain's last network call: fp32 when the others run reduced (its x̂0 is the
+        result, and rounding it to bf16 / fp16 adds jitter; one step's cost), None when all are fp32."""
+        return None if self.name == "fp32" else Precision("fp32", self.device_type).context_for(model)
 
     def context_for(self, model) -> Callable[[], ContextManager]:
         """What wraps each network call of `model`: autocast, or nothing for a model prepared in bf16."""
