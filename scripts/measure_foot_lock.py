@@ -1,6 +1,7 @@
 """Measure foot locking on the demo model's held-out compositions (issue 9's target) for the README.
 
-    .venv/bin/python scripts/measure_foot_lock.py [--compositions 8] [--steps 50] [--checkpoint P] [--precision fp32]
+    .venv/bin/python scripts/measure_foot_lock.py [--compositions 8] [--steps 50] [--checkpoint P] \
+        [--precision fp32]
 
 The compositions, seeds (one per index), precision and classifier are those of
 ``python -m model_core.evaluate_demo`` (BPE at the model's fraction). Each motion is applied as a take

@@ -198,8 +198,8 @@ def test_rigify_metarig_walks_on_the_floor_and_as_far_as_its_legs_say(scene):
     got = np.array([world_heads(scene, meta, ["toe.L", "toe.R", "spine"], f) for f in frames])
     rest_toe = meta.data.bones["toe.L"].head_local.z
     # Within 5 cm of SMPL's lowest toe: the rigs' ankle and foot heights differ, and the gap grows with how
-    # far the generated toe dips (measured 3.4 cm on the first demo model; 4.3 cm on the second's first
-    # bundled version, whose toe dips 6 cm below the floor in this walk; 4.0 cm on the bundled one, 3 cm).
+    # far the generated toe dips (measured 3.4 cm on the first demo model; 4.3 cm on the second model's first
+    # version, whose toe dips 6 cm below the floor in this walk; 4.0 cm on the bundled one, whose toe dips 3 cm).
     assert abs(got[:, :2, 2].min() - rest_toe - src[:, :2, 2].min()) < 0.05
     ratio = retarget._leg_length(meta, retarget.resolve_bone_map(meta, None)) / 0.826
     smpl_travel = np.linalg.norm(src[-1, 2, :2] - src[0, 2, :2])

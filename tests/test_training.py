@@ -139,9 +139,10 @@ def test_anneal_decays_the_learning_rate_linearly_over_the_last_steps():
 def test_the_optimizer_takes_the_learning_rate_of_the_config_not_of_the_stored_state(tmp_path):
     data = structured_dataset()
     model = tiny_trainable_model()
-    train(model, data, TrainConfig(steps=2, batch_size=4, lr=1e-3), tmp_path / "a.pt", log=lambda _: None,
+    train(model, data, TrainConfig(steps=2, batch_size=4, lr=5e-3), tmp_path / "a.pt", log=lambda _: None,
           progress=False)
     checkpoint = load_checkpoint(tmp_path / "a.pt")
+    assert [g["lr"] for g in checkpoint.train_state["optimizer"]["param_groups"]] == [5e-3]
     checkpoint.model.text_encoder.requires_grad_(True)
     state = train(checkpoint.model, data, TrainConfig(steps=6, batch_size=4, lr=1e-3, anneal_steps=4),
                   tmp_path / "a.pt", resume_state=checkpoint.train_state, log=lambda _: None, progress=False)
